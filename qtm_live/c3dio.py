@@ -1,0 +1,202 @@
+"""C3D reading and writing, with NaN for missing samples and positions in millimetres.
+
+Built on the `c3d` package (ezc3d 1.7.2 misreads QTM residuals). A recording is a dense
+array (frames, points, 3); a raw QTM export keeps every unidentified trajectory (`*0`,
+`*1`, ...) as its own point, and that point index is its trajectory id.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from qtm_live.errors import C3DError
+
+_UNIT_TO_MM = {"": 1.0, "mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
+_UNIDENTIFIED = re.compile(r"^(\*\d+|\d+|unlabeled\s*\d+|unlabelled\s*\d+)$", re.IGNORECASE)
+
+
+@dataclass
+class Recording:
+    """A take as dense arrays. Missing samples are NaN in `positions` and -1 in `residuals`."""
+
+    labels: list[str]
+    rate: float
+    positions: np.ndarray  # (frames, points, 3) float32 mm
+    residuals: np.ndarray  # (frames, points) float32, -1 where missing
+    first_frame: int = 1
+    source: str = ""
+    # Per-sample "measured" flag for writing: False marks gap-filled (modelled) samples.
+    measured: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def n_points(self) -> int:
+        return int(self.positions.shape[1])
+
+    @property
+    def present(self) -> np.ndarray:
+        """(frames, points) bool: sample exists."""
+        return ~np.isnan(self.positions[..., 0])
+
+    def unidentified(self) -> np.ndarray:
+        """(points,) bool: trajectory has a QTM 'unidentified' name (*0, *1, ... or a number)."""
+        return np.array([bool(_UNIDENTIFIED.match(lab.strip())) for lab in self.labels])
+
+    def slice_frames(self, start: int, stop: int) -> Recording:
+        return Recording(
+            labels=list(self.labels),
+            rate=self.rate,
+            positions=self.positions[start:stop].copy(),
+            residuals=self.residuals[start:stop].copy(),
+            first_frame=self.first_frame + start,
+            source=self.source,
+            measured=None if self.measured is None else self.measured[start:stop].copy(),
+        )
+
+    def select_points(self, names: list[str]) -> Recording:
+        """A recording of only the named points, in that order (KeyError names the first missing)."""
+        idx = {lab: i for i, lab in enumerate(self.labels)}
+        missing = [n for n in names if n not in idx]
+        if missing:
+            raise KeyError(missing[0])
+        cols = [idx[n] for n in names]
+        return Recording(
+            labels=list(names),
+            rate=self.rate,
+            positions=self.positions[:, cols].copy(),
+            residuals=self.residuals[:, cols].copy(),
+            first_frame=self.first_frame,
+            source=self.source,
+            measured=None if self.measured is None else self.measured[:, cols].copy(),
+        )
+
+
+def _string_list(reader, group: str, param: str) -> list[str]:
+    p = reader.get(f"{group}:{param}")
+    if p is None:
+        return []
+    try:
+        values = p.string_array
+    except Exception:  # noqa: BLE001 - malformed string arrays show up in odd ways
+        return []
+    return [str(v).strip() for v in np.ravel(values)]
+
+
+def read_c3d(path: str | Path) -> Recording:
+    """Read any C3D; every failure is one C3DError naming the file."""
+    import c3d  # imported here: its import is slow and many commands never need it
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise C3DError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(data) < 512:
+        raise C3DError(f"{path}: not a C3D file (only {len(data)} bytes)")
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            reader = c3d.Reader(io.BytesIO(data))
+            n_points = int(reader.point_used)
+            labels = _string_list(reader, "POINT", "LABELS")
+            for extra in ("LABELS2", "LABELS3", "LABELS4"):
+                labels += _string_list(reader, "POINT", extra)
+            labels = labels[:n_points]
+            labels += [f"*{i}" for i in range(len(labels), n_points)]
+            rate = float(reader.point_rate)
+            units = (reader.get("POINT:UNITS").string_value.strip().lower()
+                     if reader.get("POINT:UNITS") is not None else "mm")
+            n_expected = int(reader.last_frame) - int(reader.first_frame) + 1
+            frames = []
+            for _, points, _analog in reader.read_frames(copy=True, check_nan=True):
+                frames.append(points)
+        eof = [w for w in caught if "end of file" in str(w.message).lower()]
+        if eof:
+            raise C3DError(f"{path}: truncated C3D: data ends at frame index {len(frames)}")
+    except C3DError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the c3d package raises many kinds on bad files
+        raise C3DError(f"{path}: not a readable C3D file ({type(exc).__name__}: {_short(exc)})") from None
+    if n_expected < 0 or len(frames) != n_expected:
+        raise C3DError(f"{path}: truncated C3D: header promises {n_expected} frames, found {len(frames)}")
+    if not np.isfinite(rate) or rate <= 0:
+        raise C3DError(f"{path}: invalid POINT:RATE {rate}")
+    scale = _UNIT_TO_MM.get(units)
+    if scale is None:
+        raise C3DError(f"{path}: unknown POINT:UNITS {units!r}")
+    if frames:
+        block = np.stack(frames).astype(np.float32)
+    else:
+        block = np.zeros((0, n_points, 5), np.float32)
+    positions = block[..., :3] * np.float32(scale)
+    residuals = block[..., 3].copy()
+    # Missing: negative residual, or x=y=z=0 as some QTM versions write gaps.
+    missing = (residuals < 0) | np.all(block[..., :3] == 0.0, axis=-1)
+    positions[missing] = np.nan
+    residuals[missing] = -1.0
+    return Recording(
+        labels=labels,
+        rate=rate,
+        positions=positions,
+        residuals=residuals,
+        first_frame=int(reader.first_frame),
+        source=str(path),
+    )
+
+
+def _short(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text[:160] if text else type(exc).__name__
+
+
+RESIDUAL_SCALE = 0.1  # mm per residual step: 0.1 mm resolution, up to 25.5 mm
+
+
+def write_c3d(path: str | Path, rec: Recording) -> None:
+    """Write a recording as float C3D in mm. Missing samples get residual -1; samples marked
+    not measured (gap-filled) are written with residual 0, the C3D convention for modelled data."""
+    import c3d
+
+    path = Path(path)
+    pos = np.asarray(rec.positions, dtype=np.float32)
+    if pos.ndim != 3 or pos.shape[2] != 3:
+        raise C3DError(f"{path}: positions must be (frames, points, 3), got {pos.shape}")
+    n_frames, n_points, _ = pos.shape
+    if n_points == 0 or n_frames == 0:
+        raise C3DError(f"{path}: refusing to write an empty C3D ({n_frames} frames, {n_points} points)")
+    if len(rec.labels) != n_points:
+        raise C3DError(f"{path}: {len(rec.labels)} labels for {n_points} points")
+    res = np.asarray(rec.residuals, dtype=np.float32)
+    missing = np.isnan(pos[..., 0]) | (res < 0)
+    measured = np.ones(missing.shape, bool) if rec.measured is None else np.asarray(rec.measured, bool)
+    block = np.zeros((n_frames, n_points, 5), np.float32)
+    block[..., :3] = np.nan_to_num(pos, nan=0.0)
+    r = np.clip(np.nan_to_num(res, nan=0.0), RESIDUAL_SCALE, 255 * RESIDUAL_SCALE)
+    r[~measured] = 0.0
+    block[..., 3] = r
+    block[missing, :3] = 0.0
+    block[missing, 3] = -1.0
+    writer = c3d.Writer(point_rate=float(rec.rate), point_scale=-RESIDUAL_SCALE)
+    writer.set_point_labels([lab[:30] if lab else " " for lab in rec.labels])
+    empty = np.zeros((0, 0), np.float32)
+    writer.add_frames([(block[i], empty) for i in range(n_frames)])
+    writer.set_start_frame(max(1, int(rec.first_frame)))
+    buf = io.BytesIO()
+    try:
+        writer.write(buf)
+    except Exception as exc:  # noqa: BLE001
+        raise C3DError(f"{path}: cannot encode C3D ({type(exc).__name__}: {_short(exc)})") from None
+    try:
+        path.write_bytes(buf.getvalue())
+    except OSError as exc:
+        raise C3DError(f"{path}: cannot write ({exc.strerror or exc})") from None

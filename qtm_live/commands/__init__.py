@@ -1,0 +1,1 @@
+"""Subcommands of `qtm-live`: one module per command, each with `register(subparsers)`."""

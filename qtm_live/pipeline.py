@@ -1,0 +1,106 @@
+"""The pipeline: a plain loop over stages built from config, with per-stage timing.
+
+Config (configs/pipeline.yaml):
+
+    stages:
+      - stage: passthrough          # a registered stage name
+        params: {}                  # that stage's Params (unknown keys rejected)
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from qtm_live.config_io import load_yaml_model
+from qtm_live.frame import Frame
+from qtm_live.stages.base import Stage, StageContext, build_stage
+
+DEFAULT_PIPELINE = Path(__file__).resolve().parent.parent / "configs" / "pipeline.yaml"
+
+
+class StageEntry(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    stage: str
+    params: dict[str, Any] = Field(default_factory=dict)
+    enabled: bool = True
+
+
+class PipelineConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    stages: list[StageEntry] = Field(default_factory=lambda: [StageEntry(stage="passthrough")])
+    queue_size: int = Field(default=256, ge=1)
+    timing_window: int = Field(default=2000, ge=10)
+
+
+def load_pipeline_config(path: str | Path | None = None) -> PipelineConfig:
+    return load_yaml_model(path or DEFAULT_PIPELINE, PipelineConfig)
+
+
+class StageTimer:
+    """Rolling per-stage durations (ns) over a bounded window, for median and p99."""
+
+    def __init__(self, window: int):
+        self.samples: deque[int] = deque(maxlen=window)
+
+    def add(self, ns: int) -> None:
+        self.samples.append(ns)
+
+    def summary_ms(self) -> dict[str, float]:
+        if not self.samples:
+            return {"median_ms": 0.0, "p99_ms": 0.0, "n": 0}
+        a = np.fromiter(self.samples, dtype=np.int64) / 1e6
+        return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "n": int(a.size)}
+
+
+class Pipeline:
+    """Runs frames through stages in order; times each stage."""
+
+    def __init__(self, stages: list[Stage], timing_window: int = 2000):
+        self.stages = stages
+        self.timers = {self._key(i, s): StageTimer(timing_window) for i, s in enumerate(stages)}
+        self.frames_processed = 0
+
+    @staticmethod
+    def _key(i: int, stage: Stage) -> str:
+        return f"{i}:{stage.name}"
+
+    @classmethod
+    def from_config(cls, config: PipelineConfig, context: StageContext) -> Pipeline:
+        stages = [
+            build_stage(e.stage, e.params, context, where=f"stages.{i}: ")
+            for i, e in enumerate(config.stages)
+            if e.enabled
+        ]
+        return cls(stages, timing_window=config.timing_window)
+
+    @property
+    def delay_frames(self) -> int:
+        """Total look-ahead of the pipeline: counts in every latency figure."""
+        return sum(s.delay_frames for s in self.stages)
+
+    def reset(self) -> None:
+        for s in self.stages:
+            s.reset()
+        self.frames_processed = 0
+
+    def on_rate_change(self, rate: float) -> None:
+        for s in self.stages:
+            s.on_rate_change(rate)
+
+    def step(self, frame: Frame) -> Frame:
+        clock = time.perf_counter_ns
+        for (key, timer), stage in zip(self.timers.items(), self.stages):
+            t0 = clock()
+            frame = stage.step(frame)
+            timer.add(clock() - t0)
+        self.frames_processed += 1
+        return frame.evolve(emitted_ns=clock())
+
+    def timing_summary(self) -> dict[str, dict[str, float]]:
+        return {key: t.summary_ms() for key, t in self.timers.items()}

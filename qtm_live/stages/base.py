@@ -1,0 +1,90 @@
+"""The stage interface and the registry that builds stages from config.
+
+A stage is built from parameters only (a pydantic `Params` model, unknown keys rejected),
+`reset()` creates all state, and `step(frame)` sees only frames up to now and returns a new
+frame without mutating its input. A stage that must look ahead declares `delay_frames`.
+
+Stages that need the marker set, the take's rate or a calibration trial receive a
+`StageContext` as the keyword argument `context`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from qtm_live.config_io import describe_validation_error
+from qtm_live.errors import ConfigError
+from qtm_live.frame import Frame
+from qtm_live.markerset import MarkerSet, load_markerset
+
+
+class StageParams(BaseModel):
+    """Base of every stage's parameter model: strict, so a typo in config is an error."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+@dataclass
+class StageContext:
+    """What a stage may know about the session besides its own parameters."""
+
+    markerset: MarkerSet = field(default_factory=load_markerset)
+    rate: float = 100.0
+    calibration: Any = None  # a qtm_live.c3dio.Recording of a labelled trial, or None
+    extras: dict[str, Any] = field(default_factory=dict)  # e.g. a loaded model checkpoint
+
+
+class Stage(ABC):
+    """One causal processing step of the live pipeline."""
+
+    name: ClassVar[str] = "stage"
+    Params: ClassVar[type[StageParams]] = StageParams
+    delay_frames: int = 0
+
+    def __init__(self, params: StageParams | None = None, *, context: StageContext | None = None):
+        self.params = params if params is not None else self.Params()
+        self.context = context if context is not None else StageContext()
+        self.reset()
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Create all state; after reset the stage behaves as if freshly built."""
+
+    @abstractmethod
+    def step(self, frame: Frame) -> Frame:
+        """Process one frame (never mutate it) and return the frame for the next stage."""
+
+    def on_rate_change(self, rate: float) -> None:
+        """The source's frame rate changed (new take): default is to start over."""
+        self.context.rate = rate
+        self.reset()
+
+
+STAGES: dict[str, type[Stage]] = {}
+
+
+def register_stage(cls: type[Stage]) -> type[Stage]:
+    """Class decorator: make a stage buildable from config under `cls.name`."""
+    if cls.name in STAGES and STAGES[cls.name] is not cls:
+        raise RuntimeError(f"two stages named {cls.name!r}")
+    STAGES[cls.name] = cls
+    return cls
+
+
+def build_stage(name: str, params: dict[str, Any] | None, context: StageContext, where: str = "") -> Stage:
+    """Build a registered stage from its config dict; errors name the stage and the key."""
+    from qtm_live.stages import catalog  # noqa: F401 - imports every stage module
+
+    cls = STAGES.get(name)
+    if cls is None:
+        known = ", ".join(sorted(STAGES))
+        raise ConfigError(f"{where}unknown stage {name!r} (known: {known})")
+    try:
+        p = cls.Params.model_validate(params or {})
+    except ValidationError as exc:
+        raise ConfigError(describe_validation_error(f"{where}stage {name}", exc)) from None
+    return cls(p, context=context)
