@@ -200,3 +200,28 @@ def write_c3d(path: str | Path, rec: Recording) -> None:
         path.write_bytes(buf.getvalue())
     except OSError as exc:
         raise C3DError(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+def recording_frames(rec: Recording, *, points: np.ndarray | None = None):
+    """Yield one Frame per recorded frame with the points present in it.
+
+    A point's trajectory id is its index in the file (so a raw QTM export's `*k` keeps its
+    identity), and the frame number is the file's own (first_frame + i). `points` restricts
+    the output to some point indices. Timestamps follow the file's rate.
+    """
+    from qtm_live.frame import Frame
+
+    cols = np.arange(rec.n_points) if points is None else np.asarray(points, dtype=np.int64)
+    pos = rec.positions[:, cols]
+    res = rec.residuals[:, cols]
+    present = ~np.isnan(pos[..., 0])
+    period_us = 1e6 / rec.rate
+    for i in range(rec.n_frames):
+        m = present[i]
+        yield Frame(
+            number=rec.first_frame + i,
+            timestamp_us=int(round(i * period_us)),
+            positions=pos[i, m],
+            ids=cols[m],
+            residuals=res[i, m],
+        )
