@@ -1,0 +1,1 @@
+"""Helpers for tests of qtm-live components (shipped so third-party stages can use them)."""
