@@ -193,7 +193,9 @@ def write_c3d(path: str | Path, rec: Recording) -> None:
     writer.set_start_frame(max(1, int(rec.first_frame)))
     buf = io.BytesIO()
     try:
-        writer.write(buf)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "No analog data": expected, we write none
+            writer.write(buf)
     except Exception as exc:  # noqa: BLE001
         raise C3DError(f"{path}: cannot encode C3D ({type(exc).__name__}: {_short(exc)})") from None
     try:

@@ -1,0 +1,127 @@
+"""Run a recording through the same causal pipeline as the live loop, as fast as it goes.
+
+Used by `qtm-live label` (relabelling archives, scoring labellers against truth) and by the
+benchmarks. Frames are fed one by one exactly as the live runtime feeds them.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from qtm_live.c3dio import Recording, recording_frames, write_c3d
+from qtm_live.errors import InputFileError
+from qtm_live.frame import Frame, Status
+from qtm_live.markerset import MarkerSet
+from qtm_live.pipeline import Pipeline
+
+
+@dataclass
+class Assignments:
+    """One row per input point per frame: frame index, point index, label (-1), confidence."""
+
+    frame: np.ndarray
+    point: np.ndarray
+    label: np.ndarray
+    confidence: np.ndarray
+    seconds: float = 0.0
+    n_frames: int = 0
+    labelled_positions: np.ndarray | None = None  # (frames, markers, 3), NaN where unseen
+    labelled_status: np.ndarray | None = None  # (frames, markers) Status
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float:
+        return self.n_frames / self.seconds if self.seconds > 0 else float("inf")
+
+
+def label_recording(
+    rec: Recording, pipeline: Pipeline, markerset: MarkerSet, *, keep_positions: bool = True
+) -> Assignments:
+    """Feed every frame of `rec` through `pipeline`; collect a row for every input point."""
+    pipeline.reset()
+    rows_f, rows_p, rows_l, rows_c = [], [], [], []
+    n_m = markerset.n_markers
+    lab_pos = np.full((rec.n_frames, n_m, 3), np.nan, np.float32) if keep_positions else None
+    lab_status = np.zeros((rec.n_frames, n_m), np.uint8) if keep_positions else None
+    t0 = time.perf_counter()
+    for i, frame in enumerate(recording_frames(rec)):
+        out = pipeline.step(frame)
+        rows_f.append(np.full(len(frame), i, np.int32))
+        rows_p.append(frame.ids.astype(np.int32))
+        lab, conf = _labels_for_inputs(frame, out)
+        rows_l.append(lab)
+        rows_c.append(conf)
+        if keep_positions:
+            sel = out.labels >= 0
+            lab_pos[i, out.labels[sel]] = out.positions[sel]
+            lab_status[i, out.labels[sel]] = out.status[sel]
+    seconds = time.perf_counter() - t0
+    cat = lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)  # noqa: E731
+    return Assignments(
+        frame=cat(rows_f, np.int32),
+        point=cat(rows_p, np.int32),
+        label=cat(rows_l, np.int16),
+        confidence=cat(rows_c, np.float32),
+        seconds=seconds,
+        n_frames=rec.n_frames,
+        labelled_positions=lab_pos,
+        labelled_status=lab_status,
+    )
+
+
+def _labels_for_inputs(inp: Frame, out: Frame) -> tuple[np.ndarray, np.ndarray]:
+    """Labels of the input points, found in the output by source id (stages may reorder
+    points or append predicted/reconstructed ones, which carry no input id)."""
+    measured = (out.status == Status.MEASURED) & (out.ids >= 0)
+    ids_out = out.ids[measured]
+    lab_out = out.labels[measured]
+    conf_out = out.confidences[measured]
+    if ids_out.size == inp.ids.size and np.array_equal(ids_out, inp.ids):
+        return lab_out.astype(np.int16), conf_out.astype(np.float32)
+    order = np.argsort(ids_out, kind="stable")
+    pos = np.searchsorted(ids_out[order], inp.ids)
+    pos = np.clip(pos, 0, max(0, ids_out.size - 1))
+    found = ids_out.size > 0
+    lab = np.full(inp.ids.size, -1, np.int16)
+    conf = np.zeros(inp.ids.size, np.float32)
+    if found:
+        hit = ids_out[order][pos] == inp.ids
+        lab[hit] = lab_out[order][pos[hit]]
+        conf[hit] = conf_out[order][pos[hit]]
+    return lab, conf
+
+
+def write_assignments_csv(path: str | Path, a: Assignments, labels: list[str]) -> None:
+    names = np.array([""] + list(labels), dtype=object)
+    try:
+        with open(path, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(["frame", "point", "label", "confidence"])
+            lab_names = names[a.label.astype(np.int64) + 1]
+            conf = np.where(a.label >= 0, a.confidence, 0.0)
+            for f, p, lab, c in zip(a.frame.tolist(), a.point.tolist(), lab_names.tolist(), conf.tolist()):
+                w.writerow([f, p, lab, f"{c:.4f}"])
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+def write_labelled_c3d(path: str | Path, rec: Recording, a: Assignments, labels: list[str]) -> None:
+    """Our labels in marker-set order; predicted/reconstructed samples written as not measured."""
+    assert a.labelled_positions is not None and a.labelled_status is not None
+    pos = a.labelled_positions
+    missing = np.isnan(pos[..., 0])
+    res = np.where(missing, -1.0, 1.0).astype(np.float32)
+    out = Recording(
+        labels=list(labels),
+        rate=rec.rate,
+        positions=pos,
+        residuals=res,
+        first_frame=rec.first_frame,
+        measured=a.labelled_status == Status.MEASURED,
+    )
+    write_c3d(path, out)

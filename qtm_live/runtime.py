@@ -1,0 +1,182 @@
+"""The consumer side of the live loop: queue -> pipeline -> sinks, with stats once a second.
+
+The source (network) only enqueues; this task takes frames off the queue, runs the causal
+pipeline, hands the output to every sink and publishes a Stats record every interval. One bad
+frame is logged and counted, never allowed to stop the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import deque
+from dataclasses import replace
+from typing import Callable, Iterable
+
+import numpy as np
+
+from qtm_live.frame import Frame
+from qtm_live.frame_queue import DropOldestQueue
+from qtm_live.markerset import MarkerSet
+from qtm_live.pipeline import Pipeline
+from qtm_live.session import Revision, SessionInfo, Sink, Stats
+from qtm_live.source_events import SessionStarted, SourceFinished, TakeEnded
+
+log = logging.getLogger(__name__)
+
+
+class RateMeter:
+    """Events per second over the last few seconds."""
+
+    def __init__(self, horizon_s: float = 2.0):
+        self.horizon_ns = int(horizon_s * 1e9)
+        self.times: deque[int] = deque()
+
+    def tick(self, now_ns: int) -> None:
+        self.times.append(now_ns)
+
+    def rate(self, now_ns: int) -> float:
+        while self.times and now_ns - self.times[0] > self.horizon_ns:
+            self.times.popleft()
+        return len(self.times) / (self.horizon_ns / 1e9)
+
+
+class Runtime:
+    def __init__(
+        self,
+        pipeline: Pipeline,
+        sinks: Iterable[Sink],
+        markerset: MarkerSet,
+        *,
+        stats_interval: float = 1.0,
+        source_state: Callable[[], str] = lambda: "unknown",
+        source_drops: Callable[[], dict[str, int]] = lambda: {},
+        on_stats: Callable[[Stats], None] | None = None,
+        latency_window: int = 2000,
+    ):
+        self.pipeline = pipeline
+        self.sinks = list(sinks)
+        self.markerset = markerset
+        self.stats_interval = stats_interval
+        self.source_state = source_state
+        self.source_drops = source_drops
+        self.on_stats = on_stats
+        self.session: SessionInfo | None = None
+        self.frames_in = RateMeter()
+        self.frames_out = RateMeter()
+        self.latencies_ns: deque[int] = deque(maxlen=latency_window)
+        self.disagreements: deque[float] = deque(maxlen=latency_window)
+        self.frames_failed = 0
+        self.frames_done = 0
+        self.takes_ended = 0
+        self.last_error: str | None = None
+
+    # -- items ---------------------------------------------------------------------------
+    def handle_session(self, ev: SessionStarted) -> None:
+        rate_changed = self.session is None or abs(self.session.rate - ev.rate) > 1e-9
+        if rate_changed:
+            self.pipeline.on_rate_change(ev.rate)
+        else:
+            self.pipeline.reset()
+        self.session = SessionInfo(
+            markerset=self.markerset,
+            rate=ev.rate,
+            source=ev.source,
+            axis_up=ev.axis_up,
+            session_id=ev.session_id,
+            source_labels=ev.labels,
+        )
+        log.info("session %d: %s at %.1f Hz", ev.session_id, ev.source, ev.rate)
+        for sink in self.sinks:
+            self._safe(sink.on_session, self.session)
+
+    def handle_frame(self, frame: Frame) -> Frame | None:
+        now = time.perf_counter_ns()
+        self.frames_in.tick(now)
+        if frame.received_ns == 0:
+            frame = replace(frame, received_ns=now)
+        try:
+            out = self.pipeline.step(frame)
+        except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the live loop
+            self.frames_failed += 1
+            self.last_error = f"frame {frame.number}: {type(exc).__name__}: {exc}"
+            log.exception("pipeline failed on frame %d; frame skipped", frame.number)
+            return None
+        self.frames_done += 1
+        self.frames_out.tick(out.emitted_ns)
+        self.latencies_ns.append(out.emitted_ns - out.received_ns)
+        dis = out.meta.get("disagreement")
+        if isinstance(dis, dict) and "fraction" in dis:
+            self.disagreements.append(float(dis["fraction"]))
+        for sink in self.sinks:
+            self._safe(sink.on_frame, out)
+        for rev in out.meta.get("revisions", ()) or ():
+            if isinstance(rev, Revision):
+                for sink in self.sinks:
+                    self._safe(sink.on_revision, rev)
+        return out
+
+    def _safe(self, fn, arg) -> None:
+        try:
+            fn(arg)
+        except Exception:  # noqa: BLE001 - a broken sink must not take the pipeline down
+            log.exception("sink %r failed", fn)
+
+    # -- stats ---------------------------------------------------------------------------
+    def stats(self) -> Stats:
+        now = time.perf_counter_ns()
+        lat = np.fromiter(self.latencies_ns, dtype=np.int64) / 1e6 if self.latencies_ns else None
+        latency = (
+            {"median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99))}
+            if lat is not None
+            else {}
+        )
+        drops = dict(self.source_drops())
+        drops["pipeline_errors"] = self.frames_failed
+        dis = float(np.mean(self.disagreements)) if self.disagreements else None
+        return Stats(
+            input_fps=self.frames_in.rate(now),
+            output_fps=self.frames_out.rate(now),
+            stages=self.pipeline.timing_summary(),
+            dropped_frames=drops,
+            source_state=self.source_state(),
+            latency_ms=latency,
+            disagreement_rate=dis,
+            extra={"frames": self.frames_done, "delay_frames": self.pipeline.delay_frames},
+        )
+
+    def publish_stats(self) -> Stats:
+        st = self.stats()
+        for sink in self.sinks:
+            self._safe(sink.on_stats, st)
+        if self.on_stats is not None:
+            self._safe(self.on_stats, st)
+        return st
+
+    # -- loop ----------------------------------------------------------------------------
+    async def run(self, queue: DropOldestQueue, *, stop_on_take_end: bool = False) -> str:
+        """Consume until the source finishes (or a take ends, if asked). Returns the reason."""
+        stats_task = asyncio.create_task(self._stats_loop())
+        try:
+            while True:
+                item = await queue.get()
+                if isinstance(item, Frame):
+                    self.handle_frame(item)
+                elif isinstance(item, SessionStarted):
+                    self.handle_session(item)
+                elif isinstance(item, TakeEnded):
+                    self.takes_ended += 1
+                    log.info("take ended: %s", item.reason)
+                    if stop_on_take_end:
+                        return f"take ended ({item.reason})"
+                elif isinstance(item, SourceFinished):
+                    return item.reason
+        finally:
+            stats_task.cancel()
+            self.publish_stats()
+
+    async def _stats_loop(self) -> None:
+        while True:
+            await asyncio.sleep(self.stats_interval)
+            self.publish_stats()
