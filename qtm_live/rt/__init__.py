@@ -1,0 +1,1 @@
+"""The QTM real-time protocol without I/O: packet codec, parameter XML, server conversation."""
