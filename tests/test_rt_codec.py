@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from qtm_rt.packet import QRTComponentType, QRTEvent, QRTPacket
+from qtm_rt.packet import QRTComponentType, QRTEvent, QRTPacket, QRTPacketType
 from qtm_rt.receiver import Receiver
 
 from qtm_live.errors import ProtocolError
@@ -167,7 +167,7 @@ def test_event_and_no_more_data_sizes():
     (pkt,) = PacketReader().feed(encode_event(8))
     assert pkt.event is Event.RT_FROM_FILE_STARTED
     with pytest.raises(PayloadError, match="unknown event number 99"):
-        Packet(PacketType.EVENT, bytes([99])).event
+        _ = Packet(PacketType.EVENT, bytes([99])).event
     with pytest.raises(ValueError):
         encode_event(99)
 
@@ -238,10 +238,11 @@ def test_oracle_qtm_rt_parses_every_packet_identically():
         ]
     )
     seen: list[tuple[str, object]] = []
-    handlers = {
-        t: (lambda name: lambda d: seen.append((name, d)))(t.name)
-        for t in __import__("qtm_rt.packet", fromlist=["QRTPacketType"]).QRTPacketType
-    }
+
+    def recorder(name: str):
+        return lambda d: seen.append((name, d))
+
+    handlers = {t: recorder(t.name) for t in QRTPacketType}
     receiver = Receiver(handlers)
     for i in range(0, len(data), 7):  # qtm-rt's receiver also gets odd chunks
         receiver.data_received(data[i : i + 7])
