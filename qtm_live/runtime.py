@@ -53,6 +53,7 @@ class Runtime:
         source_state: Callable[[], str] = lambda: "unknown",
         source_drops: Callable[[], dict[str, int]] = lambda: {},
         on_stats: Callable[[Stats], None] | None = None,
+        on_decoded: Callable[[Frame], None] | None = None,
         latency_window: int = 2000,
     ):
         self.pipeline = pipeline
@@ -62,6 +63,8 @@ class Runtime:
         self.source_state = source_state
         self.source_drops = source_drops
         self.on_stats = on_stats
+        self.on_decoded = on_decoded
+        self.decode_errors = 0
         self.session: SessionInfo | None = None
         self.frames_in = RateMeter()
         self.frames_out = RateMeter()
@@ -134,6 +137,7 @@ class Runtime:
         )
         drops = dict(self.source_drops())
         drops["pipeline_errors"] = self.frames_failed
+        drops["decode_errors"] = self.decode_errors
         dis = float(np.mean(self.disagreements)) if self.disagreements else None
         return Stats(
             input_fps=self.frames_in.rate(now),
@@ -161,6 +165,10 @@ class Runtime:
         try:
             while True:
                 item = await queue.get()
+                if hasattr(item, "to_frame"):  # a raw packet from the network source
+                    item = self._decode(item)
+                    if item is None:
+                        continue
                 if isinstance(item, Frame):
                     self.handle_frame(item)
                 elif isinstance(item, SessionStarted):
@@ -175,6 +183,18 @@ class Runtime:
         finally:
             stats_task.cancel()
             self.publish_stats()
+
+    def _decode(self, raw) -> Frame | None:
+        try:
+            frame = raw.to_frame()
+        except Exception as exc:  # noqa: BLE001 - a malformed packet is counted, not fatal
+            self.decode_errors += 1
+            self.last_error = f"undecodable packet: {exc}"
+            log.warning("dropped an undecodable data packet: %s", exc)
+            return None
+        if self.on_decoded is not None:
+            self.on_decoded(frame)
+        return frame
 
     async def _stats_loop(self) -> None:
         while True:

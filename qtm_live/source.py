@@ -1,0 +1,324 @@
+"""The live source: the official qtm-rt client, hardened, reconnecting, feeding a queue.
+
+Guards against the client pitfalls of ../shared/spec/QTM-RT.md:
+- connect() and get_state() run under our own timeouts (qtm-rt has none for them);
+- on_packet only enqueues (never decodes, never raises): decoding happens in the consumer;
+- a byte-stream guard checks packet sizes before qtm-rt sees them (a size below 8 sends
+  qtm-rt into an endless loop) and drops the connection instead;
+- any command that times out ruins qtm-rt's request pairing: the connection is reopened;
+- after `streamframes stop` we drain ~150 ms before another command.
+It reconnects with capped exponential backoff with jitter when QTM goes away, restarts or
+goes silent, and reports its state. Every frame that arrives is either delivered or counted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import random
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import qtm_rt
+from pydantic import BaseModel, ConfigDict, Field
+
+from qtm_live.errors import ProtocolError
+from qtm_live.frame import Frame
+from qtm_live.frame_queue import DropOldestQueue
+from qtm_live.rt.codec import COMPONENT_NAMES, ComponentType, PacketReader, decode_data
+from qtm_live.source_events import SessionStarted, SourceFinished, TakeEnded
+
+log = logging.getLogger(__name__)
+
+class SourceParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    host: str = "127.0.0.1"
+    port: int = Field(default=22223, ge=1, le=65535)
+    components: Literal["3dnolabelsres", "3dnolabels", "3dres", "3d"] = "3dnolabelsres"
+    version: str = "1.25"
+    connect_timeout: float = Field(default=3.0, gt=0)
+    command_timeout: float = Field(default=3.0, gt=0)
+    silence_timeout: float = Field(default=2.0, gt=0)  # no frame while a take should run
+    backoff_initial: float = Field(default=0.2, gt=0)
+    backoff_max: float = Field(default=5.0, gt=0)
+    backoff_jitter: float = Field(default=0.25, ge=0, le=1)
+    queue_size: int = Field(default=256, ge=1)
+    drain_after_stop: float = Field(default=0.15, ge=0)
+    max_attempts: int | None = None  # None: retry forever
+
+
+@dataclass(frozen=True, slots=True)
+class RawFrame:
+    """A Data payload as it came off the wire, decoded later by the consumer."""
+
+    payload: bytes
+    received_ns: int
+    component: ComponentType
+
+    def to_frame(self) -> Frame:
+        data = decode_data(self.payload)
+        comp = data.component(self.component)
+        if comp is None:
+            raise ProtocolError(f"frame {data.frame_number}: no {self.component.name} component")
+        pos = comp.positions
+        res = comp.residuals
+        if hasattr(comp, "ids"):
+            ids = comp.ids.astype(np.int64)
+        else:  # labelled 3D: one entry per label, NaN when occluded; the label index is the id
+            ids = np.arange(pos.shape[0], dtype=np.int64)
+        keep = np.isfinite(pos).all(axis=1)
+        if not keep.all():
+            pos, ids = pos[keep], ids[keep]
+            res = None if res is None else res[keep]
+        return Frame(
+            number=int(data.frame_number),
+            timestamp_us=int(data.timestamp_us),
+            positions=pos,
+            ids=ids,
+            residuals=res,
+            received_ns=self.received_ns,
+        )
+
+
+@dataclass(frozen=True)
+class Parameters:
+    rate: float
+    labels: tuple[str, ...]
+    axis_up: str
+
+
+def parse_parameters(xml_text: str) -> Parameters:
+    """Frequency, 3D labels and axis up from a GetParameters General/3D reply."""
+    try:
+        root = ET.fromstring(xml_text)
+    except ET.ParseError as exc:
+        raise ProtocolError(f"GetParameters reply is not XML ({exc})") from None
+    freq = root.findtext("./General/Frequency")
+    try:
+        rate = float(freq) if freq is not None else float("nan")
+    except ValueError:
+        raise ProtocolError(f"GetParameters: General/Frequency {freq!r} is not a number") from None
+    if not np.isfinite(rate) or rate <= 0:
+        raise ProtocolError(f"GetParameters: missing or invalid General/Frequency ({freq!r})")
+    labels = tuple((lab.findtext("Name") or "").strip() for lab in root.findall("./The_3D/Label"))
+    axis = (root.findtext("./The_3D/AxisUpwards") or "+Z").strip()
+    return Parameters(rate=rate, labels=labels, axis_up=axis)
+
+
+class _GuardedReceiver:
+    """Sits in front of qtm-rt's receiver: validates packet framing, then passes bytes on."""
+
+    def __init__(self, inner, on_violation):
+        self.inner = inner
+        self.reader = PacketReader()
+        self.on_violation = on_violation
+
+    def data_received(self, data: bytes) -> None:
+        try:
+            self.reader.feed(data)
+        except ProtocolError as exc:
+            self.on_violation(exc)
+            return
+        self.inner.data_received(data)
+
+
+class QtmSource:
+    """Connects, streams into `queue`, reconnects. Run `run()` as a task; `stop()` ends it."""
+
+    def __init__(self, params: SourceParams, queue: DropOldestQueue | None = None, *, name: str | None = None):
+        self.params = params
+        self.queue = queue if queue is not None else DropOldestQueue(params.queue_size)
+        self.name = name or f"qtm://{params.host}:{params.port}"
+        self.component = COMPONENT_NAMES[params.components]
+        self.state = "idle"
+        self.session_id = 0
+        self.reconnects = 0
+        self.connection_failures = 0
+        self.protocol_errors = 0
+        self.frames_received = 0
+        self.frame_number_gaps = 0
+        self.last_error: str | None = None
+        self.parameters: Parameters | None = None
+        self._stop = asyncio.Event()
+        self._lost = asyncio.Event()
+        self._last_packet_ns = 0
+        self._last_frame_number: int | None = None
+        self._take_running = True
+        self._conn = None
+
+    # -- callbacks from qtm-rt: tiny, never raise ---------------------------------------
+    def _on_packet(self, packet) -> None:
+        try:
+            now = time.perf_counter_ns()
+            self._last_packet_ns = now
+            self.frames_received += 1
+            self._take_running = True
+            self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component))
+        except Exception:  # noqa: BLE001 - an exception here would tear qtm-rt down
+            pass
+
+    def _on_event(self, event) -> None:
+        try:
+            name = getattr(event, "name", str(event))
+            if name in ("EventRTfromFileStopped", "EventCaptureStopped"):
+                self._take_running = False
+                self.queue.put_nowait(TakeEnded(name), droppable=False)
+            elif name in ("EventRTfromFileStarted", "EventCaptureStarted", "EventConnected"):
+                self._take_running = True
+                self._last_packet_ns = time.perf_counter_ns()
+            elif name == "EventQTMShuttingDown":
+                self._lost.set()
+        except Exception:  # noqa: BLE001
+            pass
+
+    def _on_disconnect(self, exc) -> None:
+        self._lost.set()
+
+    def _on_violation(self, exc: ProtocolError) -> None:
+        self.protocol_errors += 1
+        self.last_error = f"protocol error: {exc}"
+        log.warning("%s: %s; dropping the connection", self.name, exc)
+        self._lost.set()
+        conn = self._conn
+        if conn is not None:
+            conn.disconnect()
+
+    # -- drop accounting ----------------------------------------------------------------
+    def drops(self) -> dict[str, int]:
+        return {
+            "queue_overflow": self.queue.dropped,
+            "frame_number_gaps": self.frame_number_gaps,
+            "protocol_errors": self.protocol_errors,
+        }
+
+    def note_frame_number(self, number: int) -> None:
+        """Called by the consumer per decoded frame; counts gaps in QTM's numbering
+        (frame numbers can be stuck in some live modes, so only forward jumps count)."""
+        last = self._last_frame_number
+        if last is not None and number > last + 1:
+            self.frame_number_gaps += number - last - 1
+        self._last_frame_number = number
+
+    # -- lifecycle ----------------------------------------------------------------------
+    async def run(self) -> None:
+        attempt = 0
+        try:
+            while not self._stop.is_set():
+                try:
+                    await self._one_connection()
+                    attempt = 0  # a connection that streamed resets the backoff
+                except asyncio.CancelledError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - every failure leads to a reconnect
+                    self.connection_failures += 1
+                    self.last_error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                    log.warning("%s: %s", self.name, self.last_error)
+                finally:
+                    await self._close_connection()
+                if self._stop.is_set():
+                    break
+                attempt += 1
+                if self.params.max_attempts is not None and attempt > self.params.max_attempts:
+                    self.state = "failed"
+                    self.queue.put_nowait(SourceFinished(f"gave up after {attempt - 1} attempts: {self.last_error}"), droppable=False)
+                    return
+                delay = self.backoff_delay(attempt)
+                self.state = "reconnecting"
+                self.reconnects += 1
+                log.info("%s: reconnecting in %.2f s (attempt %d)", self.name, delay, attempt)
+                try:
+                    await asyncio.wait_for(self._stop.wait(), timeout=delay)
+                except asyncio.TimeoutError:
+                    pass
+        finally:
+            if self.state != "failed":
+                self.state = "stopped"
+                self.queue.put_nowait(SourceFinished("stopped"), droppable=False)
+
+    def backoff_delay(self, attempt: int) -> float:
+        p = self.params
+        base = min(p.backoff_max, p.backoff_initial * (2 ** max(0, attempt - 1)))
+        jitter = base * p.backoff_jitter * (2 * random.random() - 1)
+        return max(0.0, min(p.backoff_max, base + jitter))
+
+    async def stop(self) -> None:
+        self._stop.set()
+        self._lost.set()
+
+    async def _one_connection(self) -> None:
+        p = self.params
+        self.state = "connecting"
+        self._lost.clear()
+        conn = await asyncio.wait_for(
+            qtm_rt.connect(
+                p.host, p.port, version=p.version, on_event=self._on_event,
+                on_disconnect=self._on_disconnect, timeout=p.command_timeout,
+            ),
+            timeout=p.connect_timeout,
+        )
+        if conn is None:
+            raise ConnectionError(f"cannot connect to {p.host}:{p.port}")
+        self._conn = conn
+        protocol = conn._protocol  # noqa: SLF001 - the only way to guard qtm-rt's receiver
+        protocol._receiver = _GuardedReceiver(protocol._receiver, self._on_violation)  # noqa: SLF001
+        await asyncio.wait_for(conn.get_state(), timeout=p.command_timeout)
+        xml = await asyncio.wait_for(conn.get_parameters(["general", "3d"]), timeout=p.command_timeout)
+        self.parameters = parse_parameters(xml.decode("utf-8", "replace") if isinstance(xml, bytes) else xml)
+        self.session_id += 1
+        self._last_frame_number = None
+        self.queue.put_nowait(
+            SessionStarted(
+                rate=self.parameters.rate,
+                labels=self.parameters.labels,
+                axis_up=self.parameters.axis_up,
+                source=self.name,
+                session_id=self.session_id,
+            ),
+            droppable=False,
+        )
+        self._take_running = True
+        self._last_packet_ns = time.perf_counter_ns()
+        await asyncio.wait_for(
+            conn.stream_frames(components=[p.components], on_packet=self._on_packet),
+            timeout=p.command_timeout,
+        )
+        self.state = "streaming"
+        log.info("%s: streaming %s at %.1f Hz", self.name, p.components, self.parameters.rate)
+        await self._watch()
+
+    async def _watch(self) -> None:
+        """Return when the connection is lost or silent; stay while the take is just over."""
+        p = self.params
+        tick = min(0.05, p.silence_timeout / 4)
+        while not self._lost.is_set():
+            try:
+                await asyncio.wait_for(self._lost.wait(), timeout=tick)
+            except asyncio.TimeoutError:
+                pass
+            if self._take_running:
+                silent = (time.perf_counter_ns() - self._last_packet_ns) / 1e9
+                if silent > p.silence_timeout:
+                    raise TimeoutError(f"no frame for {silent:.1f} s while streaming")
+            if not self._conn.has_transport():
+                break
+        if self._stop.is_set():
+            return
+        raise ConnectionError(self.last_error or "connection lost")
+
+    async def _close_connection(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is None:
+            return
+        try:
+            if conn.has_transport() and self._stop.is_set():
+                await conn.stream_frames_stop()
+                await asyncio.sleep(self.params.drain_after_stop)  # late frames land here
+        except Exception:  # noqa: BLE001
+            pass
+        try:
+            conn.disconnect()
+        except Exception:  # noqa: BLE001
+            pass

@@ -1,0 +1,176 @@
+"""The hardened qtm-rt source against a misbehaving RT server (tests/fake_qtm.py)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from qtm_live.frame import Frame
+from qtm_live.frame_queue import DropOldestQueue
+from qtm_live.markerset import load_markerset
+from qtm_live.pipeline import Pipeline
+from qtm_live.runtime import Runtime
+from qtm_live.source import QtmSource, SourceParams
+from qtm_live.source_events import SessionStarted
+from qtm_live.stages.passthrough import PassThrough
+from tests.fake_qtm import FakeQtm
+
+
+class CollectSink:
+    def __init__(self):
+        self.frames: list[Frame] = []
+        self.sessions = []
+        self.stats = []
+
+    def on_session(self, s):
+        self.sessions.append(s)
+
+    def on_frame(self, f):
+        self.frames.append(f)
+
+    def on_revision(self, r):
+        pass
+
+    def on_stats(self, s):
+        self.stats.append(s)
+
+    async def aclose(self):
+        pass
+
+
+def _params(port: int, **kw) -> SourceParams:
+    base = dict(port=port, connect_timeout=1.0, command_timeout=1.0, silence_timeout=0.5,
+                backoff_initial=0.05, backoff_max=0.3)
+    base.update(kw)
+    return SourceParams(**base)
+
+
+async def _run_until(cond, source, runtime, timeout=8.0):
+    src_task = asyncio.create_task(source.run())
+    rt_task = asyncio.create_task(runtime.run(source.queue))
+    t0 = time.monotonic()
+    try:
+        while not cond():
+            assert time.monotonic() - t0 < timeout, "condition not reached in time"
+            await asyncio.sleep(0.02)
+    finally:
+        await source.stop()
+        await asyncio.wait_for(src_task, 3)
+        await asyncio.wait_for(rt_task, 3)
+
+
+def _setup(port, **kw):
+    source = QtmSource(_params(port, **kw))
+    sink = CollectSink()
+    runtime = Runtime(Pipeline([PassThrough()]), [sink], load_markerset(), stats_interval=0.2,
+                      source_state=lambda: source.state, source_drops=source.drops,
+                      on_decoded=lambda f: source.note_frame_number(f.number))
+    return source, sink, runtime
+
+
+async def test_streams_frames_in_order_with_session_and_stats():
+    fake = await FakeQtm(rate=200.0).start()
+    source, sink, runtime = _setup(fake.port)
+    await _run_until(lambda: len(sink.frames) >= 50, source, runtime)
+    await fake.close()
+    numbers = [f.number for f in sink.frames]
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))
+    assert sink.sessions and sink.sessions[0].rate == 200.0
+    assert sink.frames[0].positions.shape == (5, 3)
+    assert all(f.emitted_ns >= f.received_ns > 0 for f in sink.frames)
+    assert sink.stats and "0:passthrough" in sink.stats[-1].stages
+    assert source.drops()["queue_overflow"] == 0
+
+
+async def test_reconnects_after_server_killed_and_restarted():
+    fake = await FakeQtm(rate=200.0).start()
+    port = fake.port
+    source, sink, runtime = _setup(port)
+    src_task = asyncio.create_task(source.run())
+    rt_task = asyncio.create_task(runtime.run(source.queue))
+    try:
+        while len(sink.frames) < 20:
+            await asyncio.sleep(0.02)
+        await fake.close()
+        killed_at = time.monotonic()
+        await asyncio.sleep(0.3)
+        fake2 = await FakeQtm(rate=200.0, port=port).start()
+        restarted_at = time.monotonic()
+        n_before = len(sink.frames)
+        while len(sink.frames) < n_before + 20:
+            assert time.monotonic() - killed_at < 6, "did not resume after restart"
+            await asyncio.sleep(0.02)
+        resumed = time.monotonic() - restarted_at
+        # bound: one backoff cap (0.3 s, jitter included) + connect + first frames
+        assert resumed < 0.3 + 1.0
+        assert source.reconnects >= 1
+        assert len(sink.sessions) >= 2  # reconnect starts a new session
+    finally:
+        await source.stop()
+        await asyncio.wait_for(src_task, 3)
+        await asyncio.wait_for(rt_task, 3)
+        await fake2.close()
+
+
+async def test_silent_server_is_detected_within_silence_timeout():
+    fake = await FakeQtm(mode="silent_after", after=10, rate=200.0).start()
+    source, sink, runtime = _setup(fake.port, silence_timeout=0.4)
+    t_last = []
+
+    def reconnected():
+        if len(sink.frames) >= 10 and not t_last:
+            t_last.append(time.monotonic())
+        return source.connection_failures >= 1
+
+    await _run_until(reconnected, source, runtime)
+    detected_after = time.monotonic() - t_last[0]
+    await fake.close()
+    assert "no frame" in (source.last_error or "")
+    assert detected_after < 0.4 + 0.5
+
+
+@pytest.mark.parametrize("mode", ["malformed_after", "bad_component_after"])
+async def test_malformed_packet_drops_and_reopens_connection(mode):
+    fake = await FakeQtm(mode=mode, after=5, rate=200.0).start()
+    source, sink, runtime = _setup(fake.port)
+    await _run_until(lambda: fake.connections >= 2 and len(sink.frames) >= 8, source, runtime)
+    await fake.close()
+    assert source.reconnects >= 1
+    if mode == "malformed_after":
+        assert source.protocol_errors >= 1
+
+
+async def test_server_that_never_answers_version_times_out():
+    fake = await FakeQtm(mode="no_version").start()
+    source = QtmSource(_params(fake.port, connect_timeout=0.3, max_attempts=1))
+    t0 = time.monotonic()
+    await asyncio.wait_for(source.run(), 5)
+    took = time.monotonic() - t0
+    await fake.close()
+    assert source.state == "failed"
+    assert source.connection_failures == 2
+    assert took < 0.3 * 2 + 0.3 + 1.0  # two attempts at our own timeout, one backoff
+    items = []
+    while len(source.queue):
+        items.append(source.queue.get_nowait())
+    assert not any(isinstance(i, SessionStarted) for i in items)
+
+
+def test_backoff_is_exponential_capped_and_jittered():
+    s = QtmSource(SourceParams(backoff_initial=0.1, backoff_max=2.0, backoff_jitter=0.25))
+    for attempt, base in [(1, 0.1), (2, 0.2), (3, 0.4), (5, 1.6)]:
+        d = [s.backoff_delay(attempt) for _ in range(200)]
+        assert min(d) >= base * 0.75 - 1e-9 and max(d) <= base * 1.25 + 1e-9
+        assert len(set(d)) > 1
+    assert max(s.backoff_delay(30) for _ in range(100)) <= 2.0
+
+
+def test_drop_oldest_queue_keeps_newest_and_counts():
+    q = DropOldestQueue(3)
+    for i in range(5):
+        q.put_nowait(i)
+    q.put_nowait("ctl", droppable=False)
+    assert [q.get_nowait() for _ in range(4)] == [2, 3, 4, "ctl"]
+    assert q.dropped == 2 and q.accepted == 5
