@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    if not args.verbose:  # qtm-rt logs every connect/disconnect at INFO
+        logging.getLogger("qtm_rt").setLevel(logging.WARNING)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

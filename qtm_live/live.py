@@ -1,0 +1,172 @@
+"""Composes the live loop: [replay server] -> source -> runtime (pipeline) -> sinks.
+
+Used by `qtm-live run` and `qtm-live demo`. Everything runs in one asyncio loop: the source
+only enqueues, the runtime consumes, sinks queue and return.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+from dataclasses import dataclass, field
+from typing import Any
+
+from qtm_live.errors import QtmLiveError
+from qtm_live.pipeline import Pipeline
+from qtm_live.runtime import Runtime
+from qtm_live.session import Sink
+from qtm_live.source import QtmSource, SourceParams
+from qtm_live.stages.base import StageContext
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LiveOptions:
+    qtm_host: str = "127.0.0.1"
+    qtm_port: int = 22223
+    components: str = "3dnolabelsres"
+    replay_path: str | None = None
+    replay_recording: Any = None  # a Recording to serve instead of a file
+    speed: float | None = 1.0  # None = as fast as the client reads
+    loop: bool = False
+    corrupt_seed: int | None = None
+    ws: bool = True
+    ws_host: str = "127.0.0.1"
+    ws_port: int = 8765
+    token: str | None = None
+    allowed_origins: tuple[str, ...] = ()
+    rt_out_port: int | None = None
+    redis_url: str | None = None
+    console: bool = True
+    duration: float | None = None
+    exit_at_end: bool = False
+    source_overrides: dict[str, Any] = field(default_factory=dict)
+
+
+class LiveApp:
+    def __init__(self, options: LiveOptions, pipeline: Pipeline, context: StageContext):
+        self.options = options
+        self.pipeline = pipeline
+        self.context = context
+        self.replay = None
+        self.stream_server = None
+        self.rt_out = None
+        self.source: QtmSource | None = None
+        self.runtime: Runtime | None = None
+        self.sinks: list[Sink] = []
+        self._closers: list = []
+
+    async def start(self) -> None:
+        o = self.options
+        host, port = o.qtm_host, o.qtm_port
+        if o.replay_path or o.replay_recording is not None:
+            self.replay = await start_replay(o)
+            host, port = "127.0.0.1", self.replay.port
+            print(f"replay: serving {o.replay_path or 'recording'} on {self.replay.address}", flush=True)
+        if o.ws:
+            from server.app import StreamServer
+
+            self.stream_server = StreamServer(o.ws_host, o.ws_port, token=o.token, allowed_origins=o.allowed_origins)
+            await self.stream_server.start()
+            self.sinks.append(self.stream_server.sink)
+            print(f"dashboard: {self.stream_server.url}", flush=True)
+        if o.rt_out_port is not None:
+            from server.rt_out import LabelledRtServer
+
+            self.rt_out = LabelledRtServer("127.0.0.1", o.rt_out_port)
+            await self.rt_out.start()
+            self.sinks.append(self.rt_out.sink)
+            print(f"labelled RT out: 127.0.0.1:{self.rt_out.port}", flush=True)
+        if o.redis_url:
+            from server.redis_sink import RedisSink
+
+            sink = RedisSink(o.redis_url)
+            await sink.start()
+            self.sinks.append(sink)
+        if o.console:
+            from qtm_live.console import ConsoleSink
+
+            self.sinks.append(ConsoleSink())
+        params = SourceParams(host=host, port=port, components=o.components, **o.source_overrides)
+        self.source = QtmSource(params)
+        self.runtime = Runtime(
+            self.pipeline,
+            self.sinks,
+            self.context.markerset,
+            source_state=lambda: self.source.state,
+            source_drops=self.source.drops,
+            on_decoded=lambda f: self.source.note_frame_number(f.number),
+        )
+
+    async def run(self) -> str:
+        assert self.source is not None and self.runtime is not None
+        src_task = asyncio.create_task(self.source.run(), name="source")
+        rt_task = asyncio.create_task(
+            self.runtime.run(self.source.queue, stop_on_take_end=self.options.exit_at_end), name="runtime"
+        )
+        waiters = [rt_task]
+        if self.options.duration is not None:
+            waiters.append(asyncio.create_task(asyncio.sleep(self.options.duration), name="duration"))
+        done, pending = await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+        reason = rt_task.result() if rt_task in done else "duration reached"
+        await self.source.stop()
+        for t in pending:
+            t.cancel()
+        await asyncio.gather(src_task, *pending, return_exceptions=True)
+        if not rt_task.done():
+            rt_task.cancel()
+            await asyncio.gather(rt_task, return_exceptions=True)
+        return reason
+
+    async def close(self) -> None:
+        for sink in self.sinks:
+            try:
+                await sink.aclose()
+            except Exception:  # noqa: BLE001
+                log.exception("closing sink")
+        for srv in (self.stream_server, self.rt_out, self.replay):
+            if srv is not None:
+                try:
+                    await srv.close()
+                except Exception:  # noqa: BLE001
+                    log.exception("closing server")
+
+
+async def start_replay(o: LiveOptions):
+    from qtm_live.c3dio import read_c3d
+    from replay.server import ReplayServer
+    from replay.take import ReplayTake
+
+    rec = o.replay_recording if o.replay_recording is not None else read_c3d(o.replay_path)
+    if o.corrupt_seed is not None:
+        from qtm_live.synth.corrupt import corrupt_recording
+
+        rec = corrupt_recording(rec, seed=o.corrupt_seed).raw
+    server = ReplayServer(ReplayTake.from_recording(rec), host="127.0.0.1", port=0, speed=o.speed, loop=o.loop)
+    await server.start()
+    return server
+
+
+async def run_live(options: LiveOptions, pipeline: Pipeline, context: StageContext) -> int:
+    app = LiveApp(options, pipeline, context)
+    loop = asyncio.get_running_loop()
+    main = asyncio.current_task()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, main.cancel)
+        except (NotImplementedError, RuntimeError):
+            pass
+    try:
+        await app.start()
+        reason = await app.run()
+        print(f"stopped: {reason}", flush=True)
+        return 0
+    except asyncio.CancelledError:
+        print("stopped: interrupted", flush=True)
+        return 0
+    except OSError as exc:
+        raise QtmLiveError(f"cannot start: {exc.strerror or exc}") from None
+    finally:
+        await app.close()
