@@ -1,0 +1,304 @@
+"""The WebSocket server: `/stream` carries the labelled stream, every other path serves the
+dashboard's static files (websockets' `process_request` answers plain HTTP requests itself).
+
+    server = StreamServer("127.0.0.1", 8765, token=None)
+    await server.start()
+    runtime.add_sink(server.sink)      # qtm_live.session.Sink
+    print(server.url)                  # the dashboard
+    ...
+    await server.close()
+
+Security, checked during the opening handshake, before any data is sent:
+  * token (optional): `/stream?token=T` or `Authorization: Bearer T`, else 401;
+  * Origin: a browser's Origin must be the page's own host:port or one of `allowed_origins`,
+    else 403; no Origin header means a non-browser client and is allowed;
+  * Host: when bound to loopback, the Host header must name loopback (defeats DNS rebinding);
+  * incoming messages are limited to MAX_INCOMING bytes (clients have nothing to send);
+  * binding to a non-loopback address happens only when asked, with a warning if no token.
+Compression is off: permessage-deflate would compress every frame once per client, undoing
+the hub's serialise-once fan-out.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import http
+import ipaddress
+import logging
+import math
+import mimetypes
+import socket
+from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
+
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from server.hub import Hub
+from server.ws_sink import HubSink
+
+log = logging.getLogger(__name__)
+
+DEFAULT_DASHBOARD = Path(__file__).resolve().parent / "dashboard"
+STREAM_PATH = "/stream"
+MAX_INCOMING = 4096
+# Only these parts of node_modules/three are served (the ES module build and the addons).
+THREE_PREFIX = "/vendor/three/"
+THREE_ALLOWED = ("build/", "examples/jsm/")
+STATIC_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".mjs": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".svg": "image/svg+xml",
+    ".png": "image/png",
+    ".ico": "image/x-icon",
+    ".json": "application/json",
+}
+LOOPBACK_NAMES = {"localhost", "127.0.0.1", "::1"}
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _hostname(netloc: str) -> str:
+    """Hostname of a Host header / URL netloc, without port or IPv6 brackets, lower case."""
+    return (urlsplit("//" + netloc).hostname or "").lower()
+
+
+class StreamServer:
+    """WebSocket stream + dashboard on one port. `sink` is the runtime's Sink (after start)."""
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        *,
+        token: str | None = None,
+        allowed_origins: tuple[str, ...] | list[str] = (),
+        client_queue: int = 256,
+        dashboard_dir: str | Path | None = None,
+        stats_interval: float = 1.0,
+    ):
+        self.host = host
+        self.requested_port = port
+        self.token = token or None
+        self.allowed_origins = {o.rstrip("/") for o in allowed_origins}
+        self.dashboard_dir = Path(dashboard_dir) if dashboard_dir else DEFAULT_DASHBOARD
+        self.hub = Hub(client_queue)
+        self.stats_interval = stats_interval
+        self.warnings: list[str] = []
+        self._server: Server | None = None
+        self._sink: HubSink | None = None
+        self._stats_task: asyncio.Task[None] | None = None
+        self._cache: dict[Path, tuple[float, bytes]] = {}
+        self._loopback = is_loopback(host)
+        self._allowed_hosts = LOOPBACK_NAMES | {_hostname(urlsplit(o).netloc) for o in self.allowed_origins}
+        self._allowed_hosts.add(host.lower())
+
+    # -- lifecycle ------------------------------------------------------------------------
+    async def start(self) -> None:
+        if self._server is not None:
+            raise RuntimeError("StreamServer already started")
+        if not self._loopback and not self.token:
+            msg = (
+                f"WebSocket server bound to {self.host} (not loopback) without a token: anyone on "
+                "the network can read the stream; set a token"
+            )
+            self.warnings.append(msg)
+            log.warning(msg)
+        self._sink = HubSink(self.hub)
+        self._server = await serve(
+            self._handler,
+            self.host,
+            self.requested_port,
+            process_request=self._process_request,
+            compression=None,
+            max_size=MAX_INCOMING,
+            server_header=None,
+        )
+        self._stats_task = asyncio.create_task(self.hub.run_stats(self.stats_interval), name="ws-stats")
+
+    async def close(self) -> None:
+        if self._sink is not None:
+            await self._sink.aclose()
+        if self._stats_task is not None:
+            self._stats_task.cancel()
+            try:
+                await self._stats_task
+            except asyncio.CancelledError:
+                pass
+            self._stats_task = None
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None
+
+    async def __aenter__(self) -> StreamServer:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    @property
+    def sink(self) -> HubSink:
+        if self._sink is None:
+            raise RuntimeError("StreamServer.sink is available after `await start()`")
+        return self._sink
+
+    @property
+    def port(self) -> int:
+        if self._server is None:
+            return self.requested_port
+        return int(self._server.sockets[0].getsockname()[1])
+
+    @property
+    def _url_host(self) -> str:
+        host = self.host
+        if host in ("", "0.0.0.0", "::"):
+            host = socket.gethostname()
+        return f"[{host}]" if ":" in host else host
+
+    @property
+    def url(self) -> str:
+        """The dashboard's URL (carries the token, so opening it just works)."""
+        q = f"?token={self.token}" if self.token else ""
+        return f"http://{self._url_host}:{self.port}/{q}"
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://{self._url_host}:{self.port}{STREAM_PATH}"
+
+    # -- handshake ------------------------------------------------------------------------
+    def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
+        parts = urlsplit(request.path)
+        host_header = request.headers.get("Host", "")
+        if self._loopback and _hostname(host_header) not in self._allowed_hosts:
+            return conn.respond(http.HTTPStatus.FORBIDDEN, f"Host {host_header!r} not allowed\n")
+        if parts.path != STREAM_PATH:
+            if "upgrade" in request.headers.get("Connection", "").lower():
+                return conn.respond(http.HTTPStatus.NOT_FOUND, f"no WebSocket at {parts.path}; use {STREAM_PATH}\n")
+            return self._static(conn, parts.path)
+
+        query = parse_qs(parts.query)
+        if self.token and not self._token_ok(request, query):
+            return conn.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong token\n")
+        origin = request.headers.get("Origin")
+        if origin is not None and not self._origin_ok(origin, host_header):
+            return conn.respond(http.HTTPStatus.FORBIDDEN, f"Origin {origin!r} not allowed\n")
+        rate: float | None = None
+        if "rate" in query:
+            try:
+                rate = float(query["rate"][-1])
+            except ValueError:
+                rate = math.nan
+            if not math.isfinite(rate) or rate <= 0:
+                return conn.respond(http.HTTPStatus.BAD_REQUEST, "rate must be a positive number (frames/s)\n")
+        conn.stream_rate = rate  # type: ignore[attr-defined]  # read by _handler
+        return None
+
+    def _token_ok(self, request: Request, query: dict[str, list[str]]) -> bool:
+        assert self.token is not None
+        candidates = list(query.get("token", []))
+        auth = request.headers.get("Authorization", "")
+        if auth.lower().startswith("bearer "):
+            candidates.append(auth[7:].strip())
+        want = self.token.encode()
+        return any(hmac.compare_digest(c.encode(), want) for c in candidates)
+
+    def _origin_ok(self, origin: str, host_header: str) -> bool:
+        origin = origin.rstrip("/")
+        if origin in self.allowed_origins:
+            return True
+        parts = urlsplit(origin)
+        # Same origin as the page we served: the Origin's host:port is the request's Host.
+        return parts.scheme in ("http", "https") and parts.netloc.lower() == host_header.lower()
+
+    # -- static files -----------------------------------------------------------------------
+    def _static(self, conn: ServerConnection, path: str) -> Response:
+        file = self._resolve_static(path)
+        if file is None:
+            return conn.respond(http.HTTPStatus.NOT_FOUND, f"not found: {path}\n")
+        body = self._read(file)
+        ctype = STATIC_TYPES.get(file.suffix) or mimetypes.guess_type(file.name)[0] or "application/octet-stream"
+        headers = Headers(
+            [
+                ("Content-Type", ctype),
+                ("Content-Length", str(len(body))),
+                ("Cache-Control", "no-cache"),
+                ("X-Content-Type-Options", "nosniff"),
+                ("Connection", "close"),
+            ]
+        )
+        return Response(200, "OK", headers, body)
+
+    def _resolve_static(self, path: str) -> Path | None:
+        root = self.dashboard_dir.resolve()
+        if path in ("", "/"):
+            path = "/index.html"
+        if path.startswith(THREE_PREFIX):
+            rest = path[len(THREE_PREFIX) :]
+            if not rest.startswith(THREE_ALLOWED):
+                return None
+            base = (root / "node_modules" / "three").resolve()
+        else:
+            rest = path.lstrip("/")
+            if rest.split("/", 1)[0] in ("node_modules", "package.json", "package-lock.json"):
+                return None
+            base = root
+        file = (base / rest).resolve()
+        if not file.is_relative_to(base) or not file.is_file():
+            return None
+        if file.suffix not in STATIC_TYPES:
+            return None
+        return file
+
+    def _read(self, file: Path) -> bytes:
+        mtime = file.stat().st_mtime
+        hit = self._cache.get(file)
+        if hit is not None and hit[0] == mtime:
+            return hit[1]
+        body = file.read_bytes()
+        self._cache[file] = (mtime, body)
+        return body
+
+    # -- connections ------------------------------------------------------------------------
+    async def _handler(self, conn: ServerConnection) -> None:
+        rate = getattr(conn, "stream_rate", None)
+        client = self.hub.add_client(rate, name=str(conn.remote_address))
+        reader = asyncio.create_task(self._discard_incoming(conn, client))
+        try:
+            while True:
+                payload = await self.hub.next_message(client)
+                if payload is None:
+                    break
+                await conn.send(payload, text=True)
+        except ConnectionClosed:
+            pass
+        finally:
+            self.hub.remove_client(client)
+            reader.cancel()
+
+    async def _discard_incoming(self, conn: ServerConnection, client: object) -> None:
+        """Clients have nothing to say; read (and drop) so pings and close are processed, and
+        tell the sender when the connection ends even if no frame is flowing."""
+        try:
+            async for _ in conn:
+                pass
+        except ConnectionClosed:
+            pass
+        finally:
+            self.hub.remove_client(client)  # type: ignore[arg-type]
+
+
+__all__ = ["StreamServer", "MAX_INCOMING", "STREAM_PATH"]

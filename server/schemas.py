@@ -1,0 +1,118 @@
+"""Versioned message schemas of the `/stream` WebSocket (schema 1), as pydantic models.
+
+Every message is a JSON text message with a `type`:
+
+    session     first on every connection, and again whenever the session changes
+    frame       one per published frame (or every n-th with `/stream?rate=`)
+    correction  a label given earlier to a track is revised from a frame on
+    stats       once a second: runtime health plus this hub's and this client's counts
+
+The models document the wire format and validate it in tests and in clients. The frame
+message is built on the hot path as a plain dict by `server.convert` (constructing nested
+pydantic models per frame costs more than the whole fan-out); tests check that dict against
+`FrameMessage`. Optional fields beyond the issue's minimum are marked "optional".
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+SCHEMA_VERSION = 1
+
+MarkerStatus = Literal["measured", "predicted", "reconstructed"]
+
+
+class _Message(BaseModel):
+    # Clients must tolerate unknown fields (forward compatible); the server's own messages are
+    # validated strictly in tests by `extra="forbid"` so a typo in a field name fails there.
+    model_config = ConfigDict(extra="forbid")
+
+
+class SessionMessage(_Message):
+    type: Literal["session"] = "session"
+    schema_: int = Field(SCHEMA_VERSION, alias="schema")
+    markers: list[str]
+    bones: list[tuple[str, str]]
+    units: str = "mm"
+    axis_up: str = "+Z"
+    rate: float
+    source: str
+    subject: dict[str, Any] | None = None
+    session_id: int = 0  # optional: increments on a new take or a reconnect to QTM
+    colors: list[str] | None = None  # optional: "#rrggbb" per marker, marker-set order
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+class MarkerSample(_Message):
+    xyz: tuple[float, float, float]
+    id: int  # source trajectory id (QTM's id, or the C3D point index)
+    confidence: float
+    status: MarkerStatus
+
+
+class FrameMessage(_Message):
+    type: Literal["frame"] = "frame"
+    frame: int  # QTM frame number
+    timestamp_us: int
+    markers: dict[str, MarkerSample | None]  # every marker-set label is a key
+    unlabelled: list[tuple[float, float, float, int]]  # [x, y, z, source id]
+    latency_ms: float | None  # received -> serialised for sending; None if not stamped
+    transform: list[list[float]] | None = None  # optional: alignment transform (frame.meta)
+    heading_deg: float | None = None  # optional: swimmer's heading in the horizontal plane
+
+
+class CorrectionMessage(_Message):
+    type: Literal["correction"] = "correction"
+    track_id: int
+    from_frame: int
+    old_label: str | None
+    new_label: str | None
+    reason: str = ""
+
+
+class StatsMessage(_Message):
+    type: Literal["stats"] = "stats"
+    input_fps: float
+    output_fps: float  # frames the runtime produced per second
+    stages: dict[str, dict[str, float]] = Field(default_factory=dict)
+    latency_ms: dict[str, float] = Field(default_factory=dict)
+    dropped_frames: dict[str, int] = Field(default_factory=dict)
+    source_state: str
+    disagreement_rate: float | None = None
+    clients: int  # WebSocket clients connected to this hub
+    hub_fps: float  # frames the hub fanned out per second
+    client_dropped: int  # frames this client lost to its full queue (oldest first)
+    client_sent: int  # frames sent to this client so far
+    client_rate_divisor: int  # this client gets every n-th frame
+    stats_age_s: float | None  # seconds since the runtime last reported (None: never)
+    extra: dict[str, Any] = Field(default_factory=dict)
+
+
+class ErrorMessage(_Message):
+    """Sent before the server closes a connection for a reason the client can fix."""
+
+    type: Literal["error"] = "error"
+    message: str
+
+
+def message_model(msg_type: str) -> type[_Message]:
+    """The model of a message `type` (for clients that validate what they receive)."""
+    models: dict[str, type[_Message]] = {
+        "session": SessionMessage,
+        "frame": FrameMessage,
+        "correction": CorrectionMessage,
+        "stats": StatsMessage,
+        "error": ErrorMessage,
+    }
+    try:
+        return models[msg_type]
+    except KeyError:
+        raise ValueError(f"unknown message type {msg_type!r}") from None
+
+
+def validate_message(data: dict[str, Any]) -> _Message:
+    """Validate one decoded message against its schema (raises pydantic.ValidationError)."""
+    return message_model(str(data.get("type"))).model_validate(data)
