@@ -17,7 +17,6 @@ import asyncio
 import logging
 import random
 import time
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Literal
 
@@ -29,6 +28,7 @@ from qtm_live.errors import ProtocolError
 from qtm_live.frame import Frame
 from qtm_live.frame_queue import DropOldestQueue
 from qtm_live.rt.codec import COMPONENT_NAMES, ComponentType, PacketReader, decode_data
+from qtm_live.rt.params_xml import TakeParameters, parse_parameters_xml
 from qtm_live.source_events import SessionStarted, SourceFinished, TakeEnded
 
 log = logging.getLogger(__name__)
@@ -83,31 +83,6 @@ class RawFrame:
         )
 
 
-@dataclass(frozen=True)
-class Parameters:
-    rate: float
-    labels: tuple[str, ...]
-    axis_up: str
-
-
-def parse_parameters(xml_text: str) -> Parameters:
-    """Frequency, 3D labels and axis up from a GetParameters General/3D reply."""
-    try:
-        root = ET.fromstring(xml_text)
-    except ET.ParseError as exc:
-        raise ProtocolError(f"GetParameters reply is not XML ({exc})") from None
-    freq = root.findtext("./General/Frequency")
-    try:
-        rate = float(freq) if freq is not None else float("nan")
-    except ValueError:
-        raise ProtocolError(f"GetParameters: General/Frequency {freq!r} is not a number") from None
-    if not np.isfinite(rate) or rate <= 0:
-        raise ProtocolError(f"GetParameters: missing or invalid General/Frequency ({freq!r})")
-    labels = tuple((lab.findtext("Name") or "").strip() for lab in root.findall("./The_3D/Label"))
-    axis = (root.findtext("./The_3D/AxisUpwards") or "+Z").strip()
-    return Parameters(rate=rate, labels=labels, axis_up=axis)
-
-
 class _GuardedReceiver:
     """Sits in front of qtm-rt's receiver: validates packet framing, then passes bytes on."""
 
@@ -141,7 +116,7 @@ class QtmSource:
         self.frames_received = 0
         self.frame_number_gaps = 0
         self.last_error: str | None = None
-        self.parameters: Parameters | None = None
+        self.parameters: TakeParameters | None = None
         self._stop = asyncio.Event()
         self._lost = asyncio.Event()
         self._last_packet_ns = 0
@@ -266,13 +241,16 @@ class QtmSource:
         protocol._receiver = _GuardedReceiver(protocol._receiver, self._on_violation)  # noqa: SLF001
         await asyncio.wait_for(conn.get_state(), timeout=p.command_timeout)
         xml = await asyncio.wait_for(conn.get_parameters(["general", "3d"]), timeout=p.command_timeout)
-        self.parameters = parse_parameters(xml.decode("utf-8", "replace") if isinstance(xml, bytes) else xml)
+        params = parse_parameters_xml(xml.decode("utf-8", "replace") if isinstance(xml, bytes) else xml)
+        if params.frequency is None:
+            raise ProtocolError("GetParameters reply has no General/Frequency")
+        self.parameters = params
         self.session_id += 1
         self._last_frame_number = None
         self.queue.put_nowait(
             SessionStarted(
-                rate=self.parameters.rate,
-                labels=self.parameters.labels,
+                rate=params.frequency,
+                labels=tuple(lab.name for lab in params.labels),
                 axis_up=self.parameters.axis_up,
                 source=self.name,
                 session_id=self.session_id,
@@ -286,7 +264,7 @@ class QtmSource:
             timeout=p.command_timeout,
         )
         self.state = "streaming"
-        log.info("%s: streaming %s at %.1f Hz", self.name, p.components, self.parameters.rate)
+        log.info("%s: streaming %s at %.1f Hz", self.name, p.components, params.frequency)
         await self._watch()
 
     async def _watch(self) -> None:
