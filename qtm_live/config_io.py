@@ -17,11 +17,15 @@ def describe_validation_error(source: str, exc: ValidationError) -> str:
     """One line per problem: `file: key.path: message`."""
     parts = []
     for err in exc.errors():
-        where = ".".join(str(p) for p in err["loc"]) or "<root>"
+        where = ".".join(str(p) for p in err["loc"])
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
-        parts.append(f"{where}: {msg}")
+        elif err["type"] == "value_error":
+            # Our validators' own messages: drop pydantic's "Value error, " prefix; a
+            # model-level check names its key itself, so no "<root>" location either.
+            msg = msg.removeprefix("Value error, ")
+        parts.append(f"{where}: {msg}" if where else msg)
     return f"{source}: " + "; ".join(parts)
 
 

@@ -54,11 +54,12 @@ class MarkerSet(_Strict):
     @field_validator("markers")
     @classmethod
     def _unique_markers(cls, markers: list[Marker]) -> list[Marker]:
-        seen: set[str] = set()
-        for m in markers:
+        seen: dict[str, int] = {}
+        for i, m in enumerate(markers):
             if m.name in seen:
-                raise ValueError(f"duplicate marker name {m.name!r}")
-            seen.add(m.name)
+                first = seen[m.name]
+                raise ValueError(f"duplicate marker name {m.name!r} (markers.{first} and markers.{i})")
+            seen[m.name] = i
         return markers
 
     @field_validator("segments")
@@ -134,7 +135,7 @@ class MarkerSet(_Strict):
             raise ValueError("height_mm must be positive")
         k = height_mm / self.reference_height_mm
         markers = [m.model_copy(update={"tpose": tuple(float(v) * k for v in m.tpose)}) for m in self.markers]
-        return self.model_copy(update={"markers": markers, "reference_height_mm": height_mm})
+        return self._rebuilt(markers=markers, reference_height_mm=height_mm)
 
     def with_positions(self, positions: np.ndarray) -> MarkerSet:
         """A copy whose T-pose positions are replaced (for example by a calibration trial)."""
@@ -142,7 +143,14 @@ class MarkerSet(_Strict):
         if pos.shape != (self.n_markers, 3):
             raise ValueError(f"positions must have shape ({self.n_markers}, 3), got {pos.shape}")
         markers = [m.model_copy(update={"tpose": tuple(map(float, p))}) for m, p in zip(self.markers, pos)]
-        return self.model_copy(update={"markers": markers})
+        return self._rebuilt(markers=markers)
+
+    def _rebuilt(self, **update) -> MarkerSet:
+        # Not model_copy: it copies __dict__, cached views (tpose_array, ...) included, so the
+        # copy would keep the old positions. Validating afresh also re-checks consistency.
+        data = {name: getattr(self, name) for name in type(self).model_fields}
+        data.update(update)
+        return type(self).model_validate(data)
 
 
 def load_markerset(path: str | Path | None = None) -> MarkerSet:
