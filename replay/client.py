@@ -67,7 +67,7 @@ class ClientSession:
         try:
             await asyncio.wait_for(self.writer.drain(), timeout)
             return True
-        except asyncio.TimeoutError:
+        except TimeoutError:
             self.drop(f"stalled for {timeout:g} s at speed max")
         except (ConnectionError, OSError, RuntimeError):
             self.drop("connection lost")

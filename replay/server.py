@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Callable
+from typing import Self
 
 from qtm_live.rt.codec import (
     Event,
@@ -116,7 +117,7 @@ class ReplayServer:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._server.wait_closed(), 1.0)
 
-    async def __aenter__(self) -> ReplayServer:
+    async def __aenter__(self) -> Self:
         await self.start()
         return self
 
@@ -173,7 +174,7 @@ class ReplayServer:
             # Only close() cancels handlers; ending quietly keeps asyncio's stream callback
             # from logging the cancellation as an error.
             reason = "server closing"
-        except Exception:  # noqa: BLE001 - one client's bug must never take the server down
+        except Exception:
             log.exception("client %s: internal error", client.name)
             reason = "internal error"
         finally:
