@@ -109,8 +109,12 @@ def read_c3d(path: str | Path) -> Recording:
             reader = c3d.Reader(io.BytesIO(data))
             n_points = int(reader.point_used)
             labels = _string_list(reader, "POINT", "LABELS")
-            for extra in ("LABELS2", "LABELS3", "LABELS4"):
-                labels += _string_list(reader, "POINT", extra)
+            # More than 255 points: the rest follow in LABELS2, LABELS3, ... (a C3D dimension
+            # is one byte). Bounded by the point count so a hostile file cannot loop long.
+            for k in range(2, 2 + n_points // 255 + 1):
+                if reader.get(f"POINT:LABELS{k}") is None:
+                    break
+                labels += _string_list(reader, "POINT", f"LABELS{k}")
             labels = labels[:n_points]
             labels += [f"*{i}" for i in range(len(labels), n_points)]
             rate = float(reader.point_rate)
@@ -187,7 +191,7 @@ def write_c3d(path: str | Path, rec: Recording) -> None:
     block[missing, :3] = 0.0
     block[missing, 3] = -1.0
     writer = c3d.Writer(point_rate=float(rec.rate), point_scale=-RESIDUAL_SCALE)
-    writer.set_point_labels([lab[:30] if lab else " " for lab in rec.labels])
+    _set_point_labels(writer, [lab[:30] if lab else " " for lab in rec.labels])
     empty = np.zeros((0, 0), np.float32)
     writer.add_frames([(block[i], empty) for i in range(n_frames)])
     writer.set_start_frame(max(1, int(rec.first_frame)))
@@ -202,6 +206,24 @@ def write_c3d(path: str | Path, rec: Recording) -> None:
         path.write_bytes(buf.getvalue())
     except OSError as exc:
         raise C3DError(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+_MAX_DIM = 255  # a C3D parameter dimension is one byte
+
+
+def _set_point_labels(writer, labels: list[str]) -> None:
+    """POINT:LABELS, then LABELS2, LABELS3, ... of at most 255 each (the convention QTM and
+    Vicon use for more points), and POINT:DESCRIPTIONS kept within one dimension."""
+    for k, start in enumerate(range(0, len(labels), _MAX_DIM), start=1):
+        chunk = labels[start : start + _MAX_DIM]
+        width = max(len(lab) for lab in chunk)
+        text = "".join(lab.ljust(width) for lab in chunk)
+        name = "LABELS" if k == 1 else f"LABELS{k}"
+        writer.point_group.add_str(name, "Point labels.", text, width, len(chunk))
+    if len(labels) > _MAX_DIM:
+        # The writer would add one blank description per point and overflow the dimension.
+        n = _MAX_DIM
+        writer.point_group.add_str("DESCRIPTIONS", "Channel descriptions.", " " * n, 1, n)
 
 
 def recording_frames(rec: Recording, *, points: np.ndarray | None = None):
