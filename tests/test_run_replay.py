@@ -1,0 +1,71 @@
+"""`qtm-live run --replay`: a take streamed by the in-process replay server through the live
+source and pipeline, every frame out in order, with per-stage timings."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+
+from qtm_live.c3dio import read_c3d, recording_frames
+from qtm_live.live import LiveApp, LiveOptions
+from qtm_live.pipeline import Pipeline
+from qtm_live.stages.base import StageContext
+from qtm_live.stages.passthrough import PassThrough
+from tests.test_source import CollectSink
+
+
+async def test_every_frame_of_a_replayed_take_comes_out_in_order(shared_c3d):
+    path = shared_c3d("raw_kneeltorun_240hz.c3d")
+    rec = read_c3d(path).slice_frames(0, 400)
+    ctx = StageContext(rate=rec.rate)
+    app = LiveApp(
+        LiveOptions(replay_recording=rec, speed=None, ws=False, console=False, exit_at_end=True),
+        Pipeline([PassThrough()]),
+        ctx,
+    )
+    sink = CollectSink()
+    await app.start()
+    app.runtime.sinks.append(sink)
+    try:
+        reason = await app.run()
+    finally:
+        await app.close()
+    assert "take ended" in reason
+    assert len(sink.frames) == rec.n_frames
+    numbers = [f.number for f in sink.frames]
+    assert numbers == sorted(numbers) and len(set(numbers)) == len(numbers)
+    for got, want in zip(sink.frames, recording_frames(rec)):
+        np.testing.assert_array_equal(got.ids, want.ids)
+        np.testing.assert_array_equal(got.positions, want.positions)
+    stats = app.runtime.stats()
+    assert stats.stages["0:passthrough"]["n"] > 0
+    assert stats.stages["0:passthrough"]["median_ms"] >= 0
+    assert sum(v for v in stats.dropped_frames.values()) == 0
+    assert sink.sessions[0].rate == 240.0
+
+
+def test_run_command_replays_a_file_to_the_end(shared_c3d, tmp_path):
+    from qtm_live.c3dio import write_c3d
+
+    short = tmp_path / "short.c3d"
+    write_c3d(short, read_c3d(shared_c3d("raw_kneeltorun_240hz.c3d")).slice_frames(0, 240))
+    out = subprocess.run(
+        [sys.executable, "-m", "qtm_live.cli", "run", "--replay", str(short), "--speed", "max", "--no-ws"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "stopped: take ended" in out.stdout
+    assert "frames 240" in out.stdout
+
+
+def test_run_command_bad_input_is_one_line_error(tmp_path):
+    bad = tmp_path / "bad.c3d"
+    bad.write_bytes(b"\0" * 100)
+    out = subprocess.run(
+        [sys.executable, "-m", "qtm_live.cli", "run", "--replay", str(bad), "--no-ws"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert out.returncode == 2
+    assert "bad.c3d" in out.stderr and "Traceback" not in out.stderr
