@@ -1,0 +1,48 @@
+"""`qtm-live demo`: replay a bundled synthetic take (looping), label it live, serve the dashboard."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+from pathlib import Path
+
+from qtm_live.assembly import build_context, build_pipeline
+from qtm_live.commands.run import add_publish_arguments, parse_speed
+from qtm_live.errors import ConfigError
+from qtm_live.live import LiveOptions, run_live
+
+DEMO_TAKE = Path(__file__).resolve().parents[2] / "tests" / "data" / "demo_take.c3d"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="replay the bundled synthetic take, label it live, serve the dashboard")
+    p.add_argument("--take", default=str(DEMO_TAKE), help="take to replay (default: bundled demo take)")
+    p.add_argument("--speed", type=parse_speed, default=1.0, help="replay speed factor or 'max'")
+    p.add_argument("--config", help="pipeline config YAML")
+    p.add_argument("--markerset", help=argparse.SUPPRESS)
+    p.add_argument("--calibration", help="labelled trial of this subject")
+    add_publish_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not Path(args.take).exists():
+        raise ConfigError(f"{args.take}: demo take not found (it ships in tests/data/; regenerate with `qtm-live synth`)")
+    context = build_context(args)
+    pipeline = build_pipeline(args, context)
+    options = LiveOptions(
+        replay_path=args.take,
+        speed=args.speed,
+        loop=True,
+        ws=True,
+        ws_host=args.ws_host,
+        ws_port=args.ws_port,
+        token=args.token,
+        allowed_origins=tuple(args.allow_origin),
+        rt_out_port=args.rt_out,
+        redis_url=args.redis,
+        console=not args.quiet,
+        duration=args.duration,
+    )
+    print("qtm-live demo: replaying", args.take, "- open the dashboard URL below; Ctrl-C stops")
+    return asyncio.run(run_live(options, pipeline, context))
