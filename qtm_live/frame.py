@@ -97,7 +97,9 @@ class Frame:
                 value = np.full((count, *tail), fill, dtype=dtype)
             else:
                 value = np.asarray(value, dtype=dtype)
-                if name == "positions":
+                if name == "positions" and value.ndim == 1 and value.size % 3 == 0:
+                    # A flat x, y, z, x, y, z, ... sequence. Nothing else is reshaped: (6, 2)
+                    # reshaped to (4, 3) would silently invent points.
                     value = value.reshape(-1, 3)
             if n is None:
                 n = value.shape[0]
