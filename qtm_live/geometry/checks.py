@@ -1,0 +1,99 @@
+"""Builders of checks from the reference and the tolerances (shared by every step module)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qtm_live.geometry.match import AngleCheck, DistanceCheck, PlaneCheck, Target, match_targets, signed_plane_distance
+from qtm_live.geometry.reference import Reference
+from qtm_live.geometry.state import Labelling
+from qtm_live.geometry.tolerances import Tolerances
+
+
+@dataclass
+class Context:
+    """What a step needs besides the labelling: the reference body and the tolerances."""
+
+    ref: Reference
+    tol: Tolerances
+
+    def _i(self, name: str) -> int:
+        return self.ref.markerset.index[name]
+
+    def dist(self, step: str, target: str, other: str, thesis_mm: float, rigid_thesis_mm: float | None = None) -> DistanceCheck:
+        mean, std = self.ref.distance(self._i(target), self._i(other))
+        tol = self.tol.distance(step, f"{target}-{other} distance", thesis_mm, std)
+        std_max = None
+        if rigid_thesis_mm is not None:
+            std_max = self.tol.rigid_std(step, f"{target}-{other} SD", rigid_thesis_mm, std)
+        return DistanceCheck(other, mean, tol, std_max)
+
+    def angle(self, step: str, vertex: str, p: str, q: str, thesis_deg: float, names: dict[str, str] | None = None) -> AngleCheck:
+        """Angle at `vertex` of (vertex, p, q) in marker names; `names` maps placeholders
+        ("*", "A", "B") used in the check to the marker they stand for in the reference."""
+        names = names or {}
+        real = [names.get(n, n) for n in (vertex, p, q)]
+        mean, std = self.ref.angle(*(self._i(n) for n in real))
+        tol = self.tol.angle(step, f"angle at {real[0]} in {'-'.join(real)}", thesis_deg, std)
+        return AngleCheck(vertex, p, q, mean, tol)
+
+    def pelvis_plane(self, step: str, target: str) -> PlaneCheck:
+        """Which side of the pelvis plane (SPINE, LWAIST, RWAIST) the target lies, and how far."""
+        ix = self.ref.markerset.index
+        p = self.ref.positions
+        sd = signed_plane_distance(p[:, ix[target]][:, None, :], p[:, ix["SPINE"]], p[:, ix["LWAIST"]], p[:, ix["RWAIST"]])[:, 0]
+        sd = sd[~np.isnan(sd)] * self.ref.scale
+        if sd.size == 0:  # the calibration never saw it: the T-pose's side
+            t = self.ref.markerset.tpose_array[None]
+            sd = signed_plane_distance(t[:, ix[target]][:, None, :], t[:, ix["SPINE"]], t[:, ix["LWAIST"]], t[:, ix["RWAIST"]])[:, 0]
+            sd = sd * self.ref.scale * self.ref._tpose_scale()
+        mean, std = float(np.mean(sd)), float(np.std(sd))
+        if self.tol._adaptive:
+            tol = self.tol.distance(step, f"{target} side of pelvis plane", None, std)
+        else:  # T-pose only: the right side of the plane, with room for bending
+            tol = self.tol.fixed(step, f"{target} side of pelvis plane", max(abs(mean), PLANE_FLOOR_MM), "mm")
+        return PlaneCheck("SPINE", "LWAIST", "RWAIST", mean, tol)
+
+    # -- adaptive anchors ----------------------------------------------------------------------
+    def augment(self, lab: Labelling, step: str, target: Target) -> Target:
+        """With a calibration, make every distance check also a rigidity check (the candidate's
+        distance may vary only as much as the trial's did), and add the labelled markers whose
+        distance to the target varied least in the trial as extra anchors (up to MAX_ANCHORS).
+        An elbow swinging past the hip meets the hip's mean distances by chance, not its
+        constancy. With the T-pose alone (no variation known) the thesis's checks stand."""
+        if not self.tol._adaptive:
+            return target
+        ti = self._i(target.marker)
+        checks = []
+        for c in target.distances:
+            if c.std_max is None:
+                _, std = self.ref.distance(ti, self._i(c.ref))
+                c = DistanceCheck(c.ref, c.expected, c.tol, self.tol.rigid_std(step, f"{target.marker}-{c.ref} SD", None, std))
+            checks.append(c)
+        have = {c.ref for c in checks} | {target.marker}
+        options = []
+        for m, name in enumerate(lab.labels):
+            if name in have or not np.any(lab.owner[:, m] >= 0):
+                continue
+            mean, std = self.ref.distance(ti, m)
+            if std > 0 and std <= ANCHOR_MAX_STD_MM:
+                options.append((std, name, mean))
+        for std, name, mean in sorted(options)[:MAX_ANCHORS]:
+            checks.append(DistanceCheck(name, mean, self.tol.distance(step, f"{target.marker}-{name} distance (anchor)", None, std),
+                                        self.tol.rigid_std(step, f"{target.marker}-{name} SD (anchor)", None, std)))
+        planes = list(target.planes)
+        return Target(target.marker, checks, target.angles, target.side_ref, planes)
+
+    def match(self, lab: Labelling, step: str, targets: list[Target]) -> dict[str, list[int]]:
+        targets = [self.augment(lab, step, t) for t in targets]
+        for t in targets:
+            if not t.planes:
+                t.planes.append(self.pelvis_plane(step, t.marker))
+        return match_targets(lab, step, targets, self.tol.params.near_fraction)
+
+
+MAX_ANCHORS = 3
+PLANE_FLOOR_MM = 100.0
+ANCHOR_MAX_STD_MM = 20.0  # only near-rigid relations make good anchors

@@ -1,0 +1,128 @@
+"""Run the geometry chain over a whole take: raw trajectories in, 21 labelled markers out.
+
+Whole-take cleaning here is the thesis's own: the chain judges tracklets by their means over
+the take, the ROI step removes near outliers, and whatever no step claims is dropped as noise;
+the live cleaning stages are not needed (see `commands/clean.py`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from qtm_live.c3dio import Recording
+from qtm_live.geometry import (
+    calves_ankles, chest, elbows, hands, head, hips, knees, leftover, reconstruct, roi, shoulders, stomach,
+)
+from qtm_live.geometry.checks import Context
+from qtm_live.geometry.reference import Reference
+from qtm_live.geometry.state import Labelling
+from qtm_live.geometry.take import Take
+from qtm_live.geometry.tolerances import ToleranceParams, Tolerances
+from qtm_live.markerset import MarkerSet
+
+PELVIS = ("SPINE", "LWAIST", "RWAIST")
+CHAIN = (
+    ("shoulders", shoulders.run), ("chest", chest.run), ("stomach", stomach.run), ("roi", roi.run),
+    ("hips", hips.run), ("knees", knees.run), ("calves_ankles", calves_ankles.run), ("head", head.run),
+    ("elbows", elbows.run), ("hands", hands.run),
+)
+
+
+@dataclass
+class CleanResult:
+    labelling: Labelling
+    reference: Reference
+    tolerances: Tolerances
+    markerset: MarkerSet
+    pelvis_source: str
+    counts: dict[str, object] = field(default_factory=dict)  # per step, as thesis table 4-14
+    seconds: dict[str, float] = field(default_factory=dict)
+    reconstructed: list[str] = field(default_factory=list)
+
+    @property
+    def sample_labels(self) -> np.ndarray:
+        """(frames, tracklets) int16: the marker index each raw sample got, -1 for noise."""
+        lab = self.labelling
+        out = np.full(lab.take.present.shape, -1, dtype=np.int16)
+        f, m = np.nonzero(lab.owner >= 0)
+        out[f, lab.owner[f, m]] = m
+        return out
+
+    def to_recording(self, source: Recording) -> Recording:
+        """Our labels in marker-set order; NaN where unseen; reconstructed samples not measured."""
+        lab = self.labelling
+        n_f, n_m = lab.owner.shape
+        pos = np.full((n_f, n_m, 3), np.nan, dtype=np.float32)
+        res = np.full((n_f, n_m), -1.0, dtype=np.float32)
+        measured = np.ones((n_f, n_m), dtype=bool)
+        f, m = np.nonzero(lab.owner >= 0)
+        t = lab.owner[f, m]
+        pos[f, m] = source.positions[f, t]
+        res[f, m] = np.maximum(source.residuals[f, t], 0.1)
+        rec_ok = ~np.isnan(lab.reconstructed[..., 0]) & (lab.owner < 0)
+        pos[rec_ok] = lab.reconstructed[rec_ok]
+        res[rec_ok] = 0.0
+        measured[rec_ok] = False
+        return Recording(labels=list(self.markerset.labels), rate=source.rate, positions=pos, residuals=res,
+                         first_frame=source.first_frame, source=source.source, measured=measured)
+
+
+def pelvis_owner_from_labels(point_label: np.ndarray, present: np.ndarray, ms: MarkerSet) -> np.ndarray:
+    """(frames, 3) tracklet per pelvis marker per frame from per-tracklet labels (e.g. truth, or a
+    vote over a live pelvis stage's per-frame output). Two tracklets in one frame: the longer."""
+    out = np.full((present.shape[0], 3), -1, dtype=np.int64)
+    lengths = present.sum(axis=0)
+    for j, name in enumerate(PELVIS):
+        ts = np.flatnonzero(point_label == ms.index[name])
+        for t in ts[np.argsort(lengths[ts])]:  # longer tracklets written last: they win
+            out[present[:, t], j] = t
+    return out
+
+
+def label_take(rec: Recording, ms: MarkerSet, *, calibration: Recording | None = None,
+               pelvis_owner: np.ndarray | None = None, pelvis_source: str = "given",
+               tolerance_params: ToleranceParams | None = None) -> CleanResult:
+    """Label a raw take. `pelvis_owner` (frames, 3): tracklet of SPINE, LWAIST, RWAIST per frame
+    (from `pelvis_source.detect` or truth)."""
+    t0 = time.perf_counter()
+    take = Take.from_recording(rec)
+    lab = Labelling(take, ms.labels)
+    if pelvis_owner is None:
+        from qtm_live.geometry import pelvis_source as ps
+
+        pelvis_owner, pelvis_source = ps.detect(rec, ms)
+    for j, name in enumerate(PELVIS):
+        lab.owner[:, ms.index[name]] = pelvis_owner[:, j]
+        used = pelvis_owner[:, j][pelvis_owner[:, j] >= 0]
+        lab.used[np.unique(used)] = True
+    ref = Reference.from_calibration(ms, calibration) if calibration is not None else Reference.from_markerset(ms)
+    if calibration is None:
+        # The T-pose is a 1.75 m adult: scale it to the subject by the pelvis triangle's size.
+        p = [lab.trajectory(n) for n in PELVIS]
+        per = np.linalg.norm(p[0] - p[1], axis=1) + np.linalg.norm(p[0] - p[2], axis=1) + np.linalg.norm(p[1] - p[2], axis=1)
+        per = per[~np.isnan(per)]
+        if per.size:
+            ref.scale = float(np.clip(np.median(per) / ref.pelvis_size(), 0.6, 1.4))
+    tol = Tolerances(tolerance_params or ToleranceParams(), adaptive_ok=ref.has_variation)
+    ctx = Context(ref, tol)
+    result = CleanResult(lab, ref, tol, ms, pelvis_source)
+    result.seconds["setup"] = time.perf_counter() - t0
+    result.counts["pelvis"] = {n: len(lab.tracklets_of(n)) for n in PELVIS}
+    for name, fn in CHAIN:
+        t1 = time.perf_counter()
+        out = fn(lab, ctx)
+        result.seconds[name] = time.perf_counter() - t1
+        result.counts[name] = out if isinstance(out, int) else {k: len(v) for k, v in out.items()}
+    t1 = time.perf_counter()
+    result.counts["leftover_noise"] = leftover.run(lab)
+    result.reconstructed = reconstruct.run(lab, ref)
+    result.seconds["reconstruct"] = time.perf_counter() - t1
+    for m, name in enumerate(ms.labels):
+        if not np.any(lab.owner[:, m] >= 0) and name not in result.reconstructed:
+            if not lab.log.of_kind("missing") or all(d.marker != name for d in lab.log.of_kind("missing")):
+                lab.log.add("missing", "chain", name, 0, take.n_frames - 1, (), "no tracklet met this marker's checks")
+    result.seconds["total"] = time.perf_counter() - t0
+    return result

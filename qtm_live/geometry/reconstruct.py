@@ -1,0 +1,101 @@
+"""Dropped-marker reconstruction (thesis 4.3.3.2.7): a marker never seen in the take (an ankle
+lost when the swimmer dived) lies on the circle where the sphere around the calf (radius
+calf-ankle) meets the sphere around the knee (radius knee-ankle).
+
+The thesis picked the point on the circle by hand in the first frame and carried it frame to
+frame by the calf's motion, correcting by hand. Here the point is chosen automatically: the
+circle's offset along the knee-calf axis and its radius come from the reference's knee-calf-ankle
+triangle, and the position around the axis (phase) is the reference's angle from the plane of
+hip, knee and calf (the leg's hinge plane, which rotates with the thigh and shank). Where the hip
+is not seen, the last frame's plane is carried by the segment's rigid motion (projected onto the
+new axis). Samples are marked RECONSTRUCTED, never measured."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qtm_live.geometry.reference import Reference
+from qtm_live.geometry.state import Labelling
+
+STEP = "reconstruct"
+# marker -> (sphere centre 1 = knee, sphere centre 2 = calf, plane reference = hip)
+RECIPES = {"LANKLE": ("LKNEE", "LCALF", "LHIP"), "RANKLE": ("RKNEE", "RCALF", "RHIP")}
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / n
+
+
+def _plane_axes(k: np.ndarray, c: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    x = _unit(c - k)
+    u = h - k
+    y = _unit(u - np.sum(u * x, axis=-1, keepdims=True) * x)
+    return x, y, np.cross(x, y)
+
+
+def reference_phase(ref: Reference, target: str) -> float:
+    """Angle (rad) of the target around the knee-calf axis, from the hip plane, in the reference."""
+    ix = ref.markerset.index
+    kn, ca, hi = RECIPES[target]
+    p = ref.positions
+    k, c, h, a = p[:, ix[kn]], p[:, ix[ca]], p[:, ix[hi]], p[:, ix[target]]
+    if np.all(np.isnan(a[:, 0])) or np.all(np.isnan(h[:, 0])):
+        t = ref.markerset.tpose_array
+        k, c, h, a = t[None, ix[kn]], t[None, ix[ca]], t[None, ix[hi]], t[None, ix[target]]
+    x, y, z = _plane_axes(k, c, h)
+    v = a - k
+    phase = np.arctan2(np.sum(v * z, axis=-1), np.sum(v * y, axis=-1))
+    phase = phase[~np.isnan(phase)]
+    return float(np.arctan2(np.mean(np.sin(phase)), np.mean(np.cos(phase))))
+
+
+def circle_points(k: np.ndarray, c: np.ndarray, r_ka: float, r_ca: float, y: np.ndarray, phase: float) -> np.ndarray:
+    """Points (frames, 3) on the two-sphere intersection circle at `phase` from direction y."""
+    x = _unit(c - k)
+    d = np.linalg.norm(c - k, axis=-1, keepdims=True)
+    a = (d * d + r_ka * r_ka - r_ca * r_ca) / (2 * d)
+    rho = np.sqrt(np.clip(r_ka * r_ka - a * a, 0.0, None))
+    y = _unit(y - np.sum(y * x, axis=-1, keepdims=True) * x)
+    z = np.cross(x, y)
+    return k + a * x + rho * (np.cos(phase) * y + np.sin(phase) * z)
+
+
+def run(lab: Labelling, ref: Reference) -> list[str]:
+    """Reconstruct every recipe marker that has no sample in the whole take; returns them."""
+    done = []
+    ix = ref.markerset.index
+    for target, (kn, ca, hi) in RECIPES.items():
+        m = lab.index(target)
+        if np.any(lab.owner[:, m] >= 0):
+            continue
+        k, c, h = (lab.trajectory(n).astype(np.float64) for n in (kn, ca, hi))
+        ok = ~np.isnan(k[:, 0]) & ~np.isnan(c[:, 0])
+        if not ok.any():
+            lab.log.add("missing", STEP, target, 0, lab.take.n_frames - 1, (), f"never seen, and {kn}/{ca} never seen together: not reconstructed")
+            continue
+        r_ka = ref.distance(ix[kn], ix[target])[0]
+        r_ca = ref.distance(ix[ca], ix[target])[0]
+        phase = reference_phase(ref, target)
+        _, y_hip, _ = _plane_axes(k, c, h)
+        # Carry the hinge plane across frames without a hip: forward, then backward for the start.
+        y = y_hip.copy()
+        for order in (range(len(y)), range(len(y) - 1, -1, -1)):
+            last = None
+            for f in order:
+                if not np.isnan(y[f, 0]):
+                    last = y[f]
+                elif ok[f] and last is not None:
+                    y[f] = last
+        use = ok & ~np.isnan(y[:, 0])
+        pts = np.full((lab.take.n_frames, 3), np.nan)
+        pts[use] = circle_points(k[use], c[use], r_ka, r_ca, y[use], phase)
+        lab.reconstructed[:, m] = pts.astype(np.float32)
+        f = np.flatnonzero(use)
+        if f.size:
+            lab.log.add("reconstructed", STEP, target, f[0], f[-1], (),
+                        f"never seen; {f.size} frames on the {kn}/{ca} sphere circle (radii {r_ka:.0f}/{r_ca:.0f} mm, "
+                        f"phase {np.degrees(phase):.0f} deg from the {hi} plane)")
+            done.append(target)
+    return done
