@@ -89,7 +89,11 @@ class LiveApp:
             from qtm_live.console import ConsoleSink
 
             self.sinks.append(ConsoleSink())
-        params = SourceParams(host=host, port=port, components=o.components, **o.source_overrides)
+        overrides = dict(o.source_overrides)
+        if self.replay is not None and o.speed is None:
+            overrides.setdefault("lossless", True)  # our own replay at max speed: lose nothing
+            overrides.setdefault("queue_size", 1024)
+        params = SourceParams(host=host, port=port, components=o.components, **overrides)
         self.source = QtmSource(params)
         self.runtime = Runtime(
             self.pipeline,
@@ -98,6 +102,7 @@ class LiveApp:
             source_state=lambda: self.source.state,
             source_drops=self.source.drops,
             on_decoded=lambda f: self.source.note_frame_number(f.number),
+            after_item=self.source.resume_if_drained,
         )
 
     async def run(self) -> str:

@@ -54,6 +54,7 @@ class Runtime:
         source_drops: Callable[[], dict[str, int]] = lambda: {},
         on_stats: Callable[[Stats], None] | None = None,
         on_decoded: Callable[[Frame], None] | None = None,
+        after_item: Callable[[], None] | None = None,
         latency_window: int = 2000,
     ):
         self.pipeline = pipeline
@@ -64,6 +65,7 @@ class Runtime:
         self.source_drops = source_drops
         self.on_stats = on_stats
         self.on_decoded = on_decoded
+        self.after_item = after_item
         self.decode_errors = 0
         self.session: SessionInfo | None = None
         self.frames_in = RateMeter()
@@ -165,6 +167,8 @@ class Runtime:
         try:
             while True:
                 item = await queue.get()
+                if self.after_item is not None:
+                    self.after_item()
                 if hasattr(item, "to_frame"):  # a raw packet from the network source
                     item = self._decode(item)
                     if item is None:

@@ -48,6 +48,9 @@ class SourceParams(BaseModel):
     queue_size: int = Field(default=256, ge=1)
     drain_after_stop: float = Field(default=0.15, ge=0)
     max_attempts: int | None = None  # None: retry forever
+    # Lossless: instead of dropping the oldest frames when the pipeline falls behind, stop
+    # reading the socket (TCP backpressure). For replays at --speed max, never for live QTM.
+    lossless: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,6 +126,7 @@ class QtmSource:
         self._last_frame_number: int | None = None
         self._take_running = True
         self._conn = None
+        self._paused = False
 
     # -- callbacks from qtm-rt: tiny, never raise ---------------------------------------
     def _on_packet(self, packet) -> None:
@@ -132,8 +136,24 @@ class QtmSource:
             self.frames_received += 1
             self._take_running = True
             self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component))
+            if self.params.lossless and len(self.queue) >= self.queue.maxsize // 2:
+                self._pause_reading()
         except Exception:  # noqa: BLE001 - an exception here would tear qtm-rt down
             pass
+
+    def _pause_reading(self) -> None:
+        transport = getattr(getattr(self._conn, "_protocol", None), "transport", None)
+        if transport is not None and not self._paused:
+            transport.pause_reading()
+            self._paused = True
+
+    def resume_if_drained(self) -> None:
+        """Called by the consumer after each item: resume reading once the queue has room."""
+        if self._paused and len(self.queue) <= self.queue.maxsize // 4:
+            transport = getattr(getattr(self._conn, "_protocol", None), "transport", None)
+            self._paused = False
+            if transport is not None:
+                transport.resume_reading()
 
     def _on_event(self, event) -> None:
         try:
@@ -237,6 +257,7 @@ class QtmSource:
         if conn is None:
             raise ConnectionError(f"cannot connect to {p.host}:{p.port}")
         self._conn = conn
+        self._paused = False
         protocol = conn._protocol  # noqa: SLF001 - the only way to guard qtm-rt's receiver
         protocol._receiver = _GuardedReceiver(protocol._receiver, self._on_violation)  # noqa: SLF001
         await asyncio.wait_for(conn.get_state(), timeout=p.command_timeout)

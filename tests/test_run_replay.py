@@ -69,3 +69,65 @@ def test_run_command_bad_input_is_one_line_error(tmp_path):
     )
     assert out.returncode == 2
     assert "bad.c3d" in out.stderr and "Traceback" not in out.stderr
+
+
+class _Slow(PassThrough):
+    name = "test_slow"
+
+    def step(self, frame):
+        import time
+
+        time.sleep(0.001)
+        return frame
+
+
+async def test_max_speed_replay_into_a_slow_pipeline_loses_nothing(shared_c3d):
+    """At --speed max our own replay is read with TCP backpressure, not drop-oldest."""
+    rec = read_c3d(shared_c3d("raw_kneeltorun_240hz.c3d")).slice_frames(0, 300)
+    app = LiveApp(
+        LiveOptions(replay_recording=rec, speed=None, ws=False, console=False, exit_at_end=True,
+                    source_overrides={"queue_size": 16}),
+        Pipeline([_Slow()]),
+        StageContext(rate=rec.rate),
+    )
+    sink = CollectSink()
+    await app.start()
+    app.runtime.sinks.append(sink)
+    try:
+        await app.run()
+    finally:
+        await app.close()
+    assert app.source.params.lossless
+    assert app.source.queue.dropped == 0
+    assert len(sink.frames) == 300
+
+
+async def test_live_source_falling_behind_drops_oldest_and_counts(shared_c3d):
+    """Paced (live-like) input into a pipeline slower than the rate: drops are counted."""
+    rec = read_c3d(shared_c3d("raw_kneeltorun_240hz.c3d")).slice_frames(0, 240)
+
+    class _VerySlow(PassThrough):
+        name = "test_very_slow"
+
+        def step(self, frame):
+            import time
+
+            time.sleep(0.008)  # 8 ms per frame at 240 Hz input (4.2 ms period)
+            return frame
+
+    app = LiveApp(
+        LiveOptions(replay_recording=rec, speed=1.0, ws=False, console=False, exit_at_end=True,
+                    source_overrides={"queue_size": 8}),
+        Pipeline([_VerySlow()]),
+        StageContext(rate=rec.rate),
+    )
+    sink = CollectSink()
+    await app.start()
+    app.runtime.sinks.append(sink)
+    try:
+        await app.run()
+    finally:
+        await app.close()
+    dropped = app.source.queue.dropped
+    assert dropped > 0
+    assert len(sink.frames) + dropped == app.source.frames_received
