@@ -101,3 +101,36 @@ async def test_redis_away_never_blocks_or_raises_and_counts_drops():
     assert sink.dropped >= 450
     assert elapsed < 2.0  # enqueue only (generous bound: this is not a benchmark)
     await sink.aclose()
+
+
+async def test_relay_serves_redis_feed_to_websocket_clients(redis_url):
+    """Labeller -> Redis -> relay (another process in a deployment) -> WebSocket client."""
+    import websockets
+
+    from server.app import StreamServer
+    from server.relay import RedisRelay
+
+    ms = load_markerset()
+    server = StreamServer("127.0.0.1", 0)
+    await server.start()
+    relay = RedisRelay(redis_url, server, prefix="r", block_ms=50)
+    relay_task = asyncio.create_task(relay.run())
+    sink = RedisSink(redis_url, prefix="r")
+    await sink.start()
+    try:
+        async with websockets.connect(server.ws_url) as ws:
+            sink.on_session(SessionInfo(markerset=ms, rate=100.0, source="test", session_id=1))
+            await asyncio.sleep(0.2)
+            for i in range(50):
+                sink.on_frame(_frame(i, ms))
+            got = []
+            while len([m for m in got if m["type"] == "frame"]) < 50:
+                got.append(json.loads(await asyncio.wait_for(ws.recv(), 5)))
+            assert got[0]["type"] == "session" and got[0]["markers"] == ms.labels
+            frames = [m["frame"] for m in got if m["type"] == "frame"]
+            assert frames == list(range(50))
+    finally:
+        relay_task.cancel()
+        await asyncio.gather(relay_task, return_exceptions=True)
+        await sink.aclose()
+        await server.close()
