@@ -470,3 +470,184 @@ def test_replay_command_bad_file_is_one_line_error(tmp_path):
     )  # fmt: skip
     assert out.returncode == 2
     assert "bad.c3d" in out.stderr and "Traceback" not in out.stderr
+
+
+# -- pacing clock (a fake clock: no timing assertions) -----------------------------------------
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 1_000_000_000
+
+    def __call__(self) -> int:
+        return self.now
+
+
+def test_pacing_deadlines_do_not_drift():
+    from replay.pacing import PacingClock
+
+    clk = FakeClock()
+    pc = PacingClock(100.0, 1.0, clock=clk)
+    pc.start(0)
+    rng = np.random.default_rng(0)
+    for k in range(6000):  # 60 s: each wake-up up to 3 ms late, never accumulated
+        clk.now += round(pc.delay_s(k) * 1e9) + int(rng.integers(0, 3_000_000))
+    assert pc.deadline_ns(6000) - pc.deadline_ns(0) == 60_000_000_000
+    assert clk.now - pc.deadline_ns(5999) < 3_000_000
+    assert pc.reanchors == 0
+
+
+def test_pacing_speed_and_max_and_reanchor():
+    from replay.pacing import PacingClock
+
+    clk = FakeClock()
+    pc = PacingClock(100.0, 2.0, clock=clk)
+    pc.start(0)
+    assert pc.delay_s(1) == pytest.approx(0.005)
+    assert PacingClock(100.0, None, clock=clk).delay_s(10_000) == 0.0
+    clk.now += 2_000_000_000  # a 2 s stall: re-anchor rather than burst 400 frames
+    assert pc.delay_s(2) == 0.0 and pc.reanchors == 1
+    assert pc.delay_s(3) == pytest.approx(0.005)
+    for bad in (0, -1, float("nan")):
+        with pytest.raises(ValueError):
+            PacingClock(bad)
+        with pytest.raises(ValueError):
+            PacingClock(100, bad)
+
+
+# -- the take ----------------------------------------------------------------------------------
+
+
+def test_take_splits_labelled_and_unidentified_points():
+    rec = mixed_recording(5)
+    take = ReplayTake.from_recording(rec)
+    assert take.labels == ["LHEAD", "RHEAD", "CHST", "SPINE"] and len(take) == 5
+    f = take.frame(3)
+    assert np.array_equal(f.labelled, rec.positions[3, :4], equal_nan=True)
+    assert np.array_equal(f.labelled_residuals, rec.residuals[3, :4])
+    present = ~np.isnan(rec.positions[3, 4:, 0])
+    assert f.ids.tolist() == (np.arange(4, 7)[present]).tolist()
+    assert (f.frame_number, f.timestamp_us) == (10, 30_000)
+    # swimmer21 labels get the marker set's colours and only bones between present labels
+    bones = {(b.from_label, b.to_label) for b in take.parameters.bones}
+    assert bones == {("LHEAD", "RHEAD")}
+    assert take.parameters.labels[0].rgb != take.parameters.labels[1].rgb
+    empty = Recording(labels=["a"], rate=100, positions=np.zeros((0, 1, 3), np.float32),
+                      residuals=np.zeros((0, 1), np.float32))  # fmt: skip
+    with pytest.raises(ValueError, match="no frames"):
+        ReplayTake.from_recording(empty)
+
+
+async def test_take_next_frame_rewind_and_peek():
+    take = ReplayTake.from_recording(mixed_recording(3))
+    nums = [(await take.next_frame()).frame_number for _ in range(3)]
+    assert nums == [7, 8, 9] and await take.next_frame() is None
+    assert take.peek().frame_number == 9
+    take.rewind()
+    assert (await take.next_frame()).frame_number == 7
+
+
+async def test_queue_source_live_feed_streams_as_frames_come():
+    from replay.source import QueueSource, RTFrame
+
+    params = ReplayTake.from_recording(mixed_recording(2)).parameters
+    src = QueueSource(params)
+    async with ReplayServer(src, port=0) as srv:
+        c = await RawClient.connect(srv.port)
+        c.send("streamframes allframes 3d")
+        await c.until(PacketType.COMMAND)  # welcome; streaming needs no reply
+        lab = np.arange(12, dtype=np.float32).reshape(4, 3)
+        for n in (500, 501, 503):  # the live feed's own numbers pass through
+            frame = RTFrame(lab, np.zeros(4, np.float32), np.zeros((0, 3), np.float32),
+                            np.zeros(0, np.int32), np.zeros(0, np.float32), n, n * 10)  # fmt: skip
+            await src.queue.put(frame)
+        got = []
+        while len(got) < 3:
+            p, _ = await c.until(PacketType.DATA)
+            got.append(decode_data(p.payload))
+        assert [(d.frame_number, d.timestamp_us) for d in got] == [
+            (500, 5000),
+            (501, 5010),
+            (503, 5030),
+        ]
+        assert np.array_equal(got[0].components[0].positions, lab)
+        await src.queue.put(None)  # end of the feed: stopped event, no more data
+        ev, _ = await c.until(PacketType.EVENT)
+        assert ev.event is Event.CAPTURE_STOPPED
+        await c.close()
+
+
+# -- discovery ---------------------------------------------------------------------------------
+
+
+async def test_discovery_answers_what_qtm_rt_parses():
+    from qtm_rt.discovery import QRTDiscoveryProtocol
+
+    from replay.discovery import encode_reply, parse_request, start_discovery
+
+    transport = await start_discovery(22223, info="qtm-live test", host="127.0.0.1", port=0)
+    try:
+        port = transport.get_extra_info("sockname")[1]
+        answers: asyncio.Queue = asyncio.Queue()
+        loop = asyncio.get_running_loop()
+        client, _proto = await loop.create_datagram_endpoint(
+            lambda: QRTDiscoveryProtocol(receiver=answers.put_nowait), local_addr=("127.0.0.1", 0)
+        )
+        reply_port = client.get_extra_info("sockname")[1]
+        client.sendto(
+            struct.pack("<II", 10, 7) + struct.pack(">H", reply_port), ("127.0.0.1", port)
+        )
+        client.sendto(b"garbage", ("127.0.0.1", port))  # ignored
+        ans = await asyncio.wait_for(answers.get(), 5)
+        assert ans.info == b"qtm-live test" and ans.port == 22222  # base port = RT port - 1
+        client.close()
+    finally:
+        transport.close()
+    assert parse_request(b"\x0a\0\0\0\x07\0\0\0\x12\x34") == 0x1234
+    assert parse_request(b"\x0a\0\0\0\x01\0\0\0\x12\x34") is None
+    assert encode_reply("x", 1)[-3:] == b"\0\0\x01"
+
+
+# -- corruption and synthetic takes (another module; skipped while it is absent) ---------------
+
+
+def _synth_available(name: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(name) is not None
+
+
+async def test_corrupted_take_streams_as_raw_points(shared_c3d):
+    if not _synth_available("qtm_live.synth.corrupt"):
+        pytest.skip("qtm_live.synth.corrupt (corrupt_recording) not written yet")
+    from qtm_live.synth.corrupt import corrupt_recording
+
+    rec = read_c3d(shared_c3d("qualisys_gait_cgm2_1_swimmer21.c3d")).slice_frames(0, 100)
+    raw = corrupt_recording(rec, seed=3).raw
+    take = ReplayTake.from_recording(raw)
+    async with ReplayServer(take, port=0, speed=None) as srv:
+        packets, _ = await stream_with_qtm_rt(srv.port, ["3dnolabelsres"])
+    assert len(packets) == raw.n_frames
+    pos, ids, _ = expected_unlabelled(raw, take.unlabelled_index, 10)
+    _, markers = packets[10].get_3d_markers_no_label_residual()
+    assert np.array_equal(as_f32(markers, "xyz").reshape(-1, 3), pos)
+    assert [m.id for m in markers] == ids.tolist()
+
+
+def test_synthetic_take_from_the_generator_streams():
+    if not _synth_available("qtm_live.synth.take"):
+        pytest.skip("qtm_live.synth.generate_take not written yet")
+    from qtm_live.synth import generate_take
+
+    raw = generate_take("front_crawl", 1.0, 4).raw
+    take = ReplayTake.from_recording(raw)
+
+    async def go():
+        async with ReplayServer(take, port=0, speed=None) as srv:
+            return await stream_with_qtm_rt(srv.port, ["3dnolabelsres"])
+
+    packets, xml = asyncio.run(go())
+    assert [p.framenumber for p in packets] == list(
+        range(raw.first_frame, raw.first_frame + raw.n_frames)
+    )
+    assert parse_parameters_xml(xml.decode()).frequency == raw.rate
