@@ -172,7 +172,8 @@ def _place(markers, feet, root, contact, rng) -> np.ndarray:
     pts = pts + offset[:, None, :]
     lo = P.POOL_MIN + POOL_MARGIN_MM - pts.min(axis=(0, 1))
     hi = P.POOL_MAX - POOL_MARGIN_MM - pts.max(axis=(0, 1))
-    shift = np.where(lo <= hi, lo + rng.uniform(0, 1, 3) * np.maximum(hi - lo, 0), (lo + hi) / 2)
+    # Near the middle of the pool, where the seven cameras' fields of view overlap.
+    shift = (lo + hi) / 2 + rng.uniform(-0.2, 0.2, 3) * np.maximum(hi - lo, 0)
     if contact.any():
         shift[2] = 0.0  # the floor anchors the vertical position
     return offset + shift

@@ -337,7 +337,7 @@ def treading_clap(ctx: ActionContext) -> ActionOutput:
     pose = Pose(ctx.n)
     raise_arms = ctx.ramp(1.5)
     clap = pulse(f, 0.2, 0.8)
-    abd = 10 + raise_arms * (140 + 52 * clap)
+    abd = 10 + raise_arms * (140 + 38 * clap)
     el = 15 + 20 * (1 - clap)
     pose.both("upper_arm", shoulder, {"flex": 10 * raise_arms, "abd": abd},
               {"flex": 10 * raise_arms, "abd": abd})

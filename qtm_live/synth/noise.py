@@ -100,6 +100,21 @@ def occlusion_mask(cams: np.ndarray, rate: float, cfg: NoiseConfig, rng: np.rand
     for fr, j in starts:
         n = max(1, round(lengths[fr, j]))
         vis[fr:fr + n, j] = False
+    # A marker hidden for a while is often glimpsed by two cameras for a few frames: the short
+    # tracklets (fill levels under 1 %) of thesis table 5-3.
+    g_lo, g_hi = oc.glimpse_frames
+    min_gap = oc.glimpse_min_gap_s * rate
+    for j in range(m):
+        s, e = runs(~vis[:, j])
+        for a, b in zip(s, e):
+            u = rng.random(3)
+            if b - a < min_gap or u[0] >= oc.glimpse_probability:
+                continue
+            n = int(min(g_lo + u[1] * (g_hi - g_lo), (b - a) / 3))
+            if n < 1:
+                continue
+            at = a + 1 + int(u[2] * max(b - a - n - 2, 0))
+            vis[at:at + n, j] = True
     # Cap the number of tracklets per marker by closing its shortest gaps.
     for j in range(m):
         s, e = runs(vis[:, j])

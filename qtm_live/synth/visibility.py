@@ -27,7 +27,7 @@ TRUNK_RADIUS_MM = 110.0
 
 
 def camera_counts(markers: np.ndarray, normals: np.ndarray, trunk_a: np.ndarray, trunk_b: np.ndarray,
-                  *, facing_cos: float = -0.3, fov_deg: float = 55.0, range_mm: float = 14000.0,
+                  *, facing_cos: float = -0.3, fov_deg: float = 65.0, range_mm: float = 14000.0,
                   trunk_markers: np.ndarray | None = None) -> np.ndarray:
     """(F, M) number of cameras that see each marker.
 
