@@ -86,6 +86,7 @@ class Player:
         self.source.rewind()
         self._index = 0
         self._first_number = None
+        self.latest = None
         self.loops = 0
         self.state = "playing"
         self.clock.start(0)

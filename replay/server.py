@@ -271,6 +271,8 @@ class ReplayServer:
     async def deliver(self, played: PlayedFrame) -> None:
         if self.speed is None and not self.source.realtime:
             await self._streamers.wait()  # speed max: nobody watching, nothing to race through
+            if self.player.latest is not played:
+                return  # restarted or stopped while waiting: this frame belongs to the old run
         encoded: dict[tuple, bytes] = {}
         rate = self.player.rate
         for client in list(self.clients):
