@@ -651,3 +651,44 @@ def test_synthetic_take_from_the_generator_streams():
         range(raw.first_frame, raw.first_frame + raw.n_frames)
     )
     assert parse_parameters_xml(xml.decode()).frequency == raw.rate
+
+
+def test_command_options_and_take_loading(tmp_path):
+    import argparse
+
+    from qtm_live.cli import build_parser
+    from qtm_live.commands.replay import load_recording, parse_speed
+    from qtm_live.errors import ConfigError
+
+    assert parse_speed("max") is None and parse_speed("MAX") is None and parse_speed("2.5") == 2.5
+    for bad in ("0", "-1", "fast", "inf", "nan"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_speed(bad)
+    args = build_parser().parse_args(["replay", "t.c3d", "--speed", "max", "--loop", "--port", "0"])
+    assert (args.speed, args.loop, args.port, args.discovery, args.corrupt) == (
+        None,
+        True,
+        0,
+        False,
+        False,
+    )
+    with pytest.raises(ConfigError, match="no take given"):
+        load_recording(build_parser().parse_args(["replay"]))
+    with pytest.raises(ConfigError, match="not both"):
+        load_recording(build_parser().parse_args(["replay", "t.c3d", "--synthetic", "turn"]))
+    if _synth_available("qtm_live.synth.take"):
+        with pytest.raises(ConfigError, match="unknown action"):
+            load_recording(build_parser().parse_args(["replay", "--synthetic", "moonwalk"]))
+        rec = load_recording(
+            build_parser().parse_args(["replay", "--synthetic", "turn", "--seconds", "0.5"])
+        )
+        assert rec.n_frames == 50 and rec.unidentified().all()
+    path = tmp_path / "t.c3d"
+    from qtm_live.c3dio import write_c3d
+
+    write_c3d(path, mixed_recording(5))
+    rec = load_recording(build_parser().parse_args(["replay", str(path)]))
+    assert rec.n_frames == 5
+    if not _synth_available("qtm_live.synth.corrupt"):
+        with pytest.raises(ConfigError, match="--corrupt needs"):
+            load_recording(build_parser().parse_args(["replay", str(path), "--corrupt"]))

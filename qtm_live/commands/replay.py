@@ -46,8 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="send every point (not only unidentified ones) in the 3D no labels components",
     )
     p.add_argument(
-        "--synthetic", action="store_true", help="serve a generated take instead of a file"
+        "--synthetic",
+        metavar="ACTIONS",
+        help="serve a generated raw take of these actions (comma-separated) instead of a file",
     )
+    p.add_argument("--seconds", type=float, default=30.0, help="length of a --synthetic take (s)")
     p.add_argument("--discovery", action="store_true", help="answer QTM discovery on UDP 22226")
     p.add_argument("--max-clients", type=int, default=10, help=argparse.SUPPRESS)
     p.set_defaults(func=run)
@@ -64,8 +67,12 @@ def load_recording(args: argparse.Namespace):
             raise ConfigError(
                 "--synthetic needs qtm_live.synth.generate_take, not available"
             ) from None
-        rec = generate_take(seed=args.seed)
-        rec = getattr(rec, "raw", rec)
+        if not args.seconds > 0:
+            raise ConfigError(f"--seconds must be positive, not {args.seconds}")
+        try:
+            rec = generate_take(args.synthetic, args.seconds, args.seed).raw
+        except ValueError as exc:
+            raise ConfigError(f"--synthetic: {exc}") from None
     elif args.take:
         from qtm_live.c3dio import read_c3d
 
