@@ -230,6 +230,14 @@ async def test_version_answered_and_case_insensitive(server):
     assert (await c.ask("Version")).text == "Version is 1.8"
     assert (await c.ask("ByteOrder")).payload == b"Byte order is little endian\0"
     assert (await c.ask("QTMVERSION")).text.startswith("QTM Version is")
+    every = parse_parameters_xml((await c.ask("getparameters ALL")).text)
+    assert every.frequency == 100 and every.label_names == ["LHEAD", "RHEAD", "CHST", "SPINE"]
+    only6d = await c.ask("getparameters 6d")  # known to QTM, absent here: bare root
+    assert only6d.type is PacketType.XML and parse_parameters_xml(only6d.text).labels == ()
+    assert (await c.ask("SetQTMEvent lap")).text == "Event set"
+    assert (await c.ask("event")).text == "Event set"
+    udp = await c.ask("streamframes allframes udp:4545 3d")
+    assert udp.type is PacketType.ERROR and "UDP" in udp.text
     await c.close()
 
 

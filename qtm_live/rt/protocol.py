@@ -145,6 +145,8 @@ def parse_stream_request(words: list[str]) -> StreamRequest:
     if not words:
         raise CommandError(PARSE_ERROR)
     spec, rest = words[0].lower(), words[1:]
+    if any(w.lower().startswith("udp") for w in words):  # StreamFrames <frames> UDP[:addr]:port
+        raise CommandError("UDP streaming is not supported by this server")
     if spec == "allframes":
         return StreamRequest(parse_components(rest))
     kind, _, num = spec.partition(":")
@@ -157,8 +159,6 @@ def parse_stream_request(words: list[str]) -> StreamRequest:
             raise CommandError(PARSE_ERROR)
         mode = "frequency" if kind == "frequency" else "divisor"
         return StreamRequest(parse_components(rest), mode, value)
-    if kind == "udp":
-        raise CommandError("UDP streaming is not supported by this server")
     raise CommandError(PARSE_ERROR)
 
 
