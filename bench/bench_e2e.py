@@ -80,6 +80,10 @@ async def measure(seconds: float, config: str | None, take=None) -> dict:
         "max_ms": float(lat.max()) if lat.size else None,
         "pipeline_delay_frames": pipeline.delay_frames,
         "stages": {k: v for k, v in st.stages.items()},
+        "latency_samples_ms": [round(float(x), 4) for x in lat],
+        "stage_samples_ms": {
+            k: [round(x / 1e6, 5) for x in t.samples] for k, t in pipeline.timers.items()
+        },
         "stage_names": [s.name for s in pipeline.stages],
     }
 
