@@ -3,19 +3,27 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+DASH   := server/dashboard
+DASH_STAMP := $(DASH)/node_modules/.installed
 
-.PHONY: setup demo test bench clean
+.PHONY: setup system-deps demo test bench clean
+
+system-deps:
+	@scripts/system-deps.sh
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found; install Python 3.11 or run make PYTHON=/path/to/python3.11"; exit 1; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --upgrade pip >/dev/null
-	$(BIN)/pip install -e '.[test]'
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-setup: $(STAMP)
-	@scripts/system-deps.sh
-	@if [ -f server/dashboard/package.json ]; then cd server/dashboard && npm ci --no-audit --no-fund; fi
+# three.js for the dashboard, from the npm registry, pinned by the lock file.
+$(DASH_STAMP): $(DASH)/package-lock.json
+	cd $(DASH) && npm ci --no-audit --no-fund --loglevel=error
+	touch $(DASH_STAMP)
+
+setup: system-deps $(STAMP) $(DASH_STAMP)
 
 demo: setup
 	$(BIN)/qtm-live demo
@@ -27,4 +35,4 @@ bench: setup
 	$(BIN)/qtm-live bench --quick
 
 clean:
-	rm -rf $(VENV)
+	rm -rf $(VENV) $(DASH)/node_modules
