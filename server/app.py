@@ -30,6 +30,7 @@ import math
 import mimetypes
 import socket
 from pathlib import Path
+from typing import Self
 from urllib.parse import parse_qs, urlsplit
 
 from websockets.asyncio.server import Server, ServerConnection, serve
@@ -75,6 +76,14 @@ def _hostname(netloc: str) -> str:
     return (urlsplit("//" + netloc).hostname or "").lower()
 
 
+def _single(headers: Headers, name: str) -> str | None:
+    """A header that must appear at most once (a repeated Host/Origin is a malformed request)."""
+    values = headers.get_all(name)
+    if len(values) > 1:
+        raise ValueError(f"repeated {name} header")
+    return values[0] if values else None
+
+
 class StreamServer:
     """WebSocket stream + dashboard on one port. `sink` is the runtime's Sink (after start)."""
 
@@ -102,7 +111,9 @@ class StreamServer:
         self._stats_task: asyncio.Task[None] | None = None
         self._cache: dict[Path, tuple[float, bytes]] = {}
         self._loopback = is_loopback(host)
-        self._allowed_hosts = LOOPBACK_NAMES | {_hostname(urlsplit(o).netloc) for o in self.allowed_origins}
+        self._allowed_hosts = LOOPBACK_NAMES | {
+            _hostname(urlsplit(o).netloc) for o in self.allowed_origins
+        }
         self._allowed_hosts.add(host.lower())
 
     # -- lifecycle ------------------------------------------------------------------------
@@ -126,7 +137,9 @@ class StreamServer:
             max_size=MAX_INCOMING,
             server_header=None,
         )
-        self._stats_task = asyncio.create_task(self.hub.run_stats(self.stats_interval), name="ws-stats")
+        self._stats_task = asyncio.create_task(
+            self.hub.run_stats(self.stats_interval), name="ws-stats"
+        )
 
     async def close(self) -> None:
         if self._sink is not None:
@@ -143,7 +156,7 @@ class StreamServer:
             await self._server.wait_closed()
             self._server = None
 
-    async def __aenter__(self) -> StreamServer:
+    async def __aenter__(self) -> Self:
         await self.start()
         return self
 
@@ -182,18 +195,24 @@ class StreamServer:
     # -- handshake ------------------------------------------------------------------------
     def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
         parts = urlsplit(request.path)
-        host_header = request.headers.get("Host", "")
+        try:
+            host_header = _single(request.headers, "Host") or ""
+            origin = _single(request.headers, "Origin")
+            auth = _single(request.headers, "Authorization") or ""
+        except ValueError as exc:
+            return conn.respond(http.HTTPStatus.BAD_REQUEST, f"{exc}\n")
         if self._loopback and _hostname(host_header) not in self._allowed_hosts:
             return conn.respond(http.HTTPStatus.FORBIDDEN, f"Host {host_header!r} not allowed\n")
         if parts.path != STREAM_PATH:
             if "upgrade" in request.headers.get("Connection", "").lower():
-                return conn.respond(http.HTTPStatus.NOT_FOUND, f"no WebSocket at {parts.path}; use {STREAM_PATH}\n")
+                return conn.respond(
+                    http.HTTPStatus.NOT_FOUND, f"no WebSocket at {parts.path}; use {STREAM_PATH}\n"
+                )
             return self._static(conn, parts.path)
 
         query = parse_qs(parts.query)
-        if self.token and not self._token_ok(request, query):
+        if self.token and not self._token_ok(auth, query):
             return conn.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong token\n")
-        origin = request.headers.get("Origin")
         if origin is not None and not self._origin_ok(origin, host_header):
             return conn.respond(http.HTTPStatus.FORBIDDEN, f"Origin {origin!r} not allowed\n")
         rate: float | None = None
@@ -203,14 +222,15 @@ class StreamServer:
             except ValueError:
                 rate = math.nan
             if not math.isfinite(rate) or rate <= 0:
-                return conn.respond(http.HTTPStatus.BAD_REQUEST, "rate must be a positive number (frames/s)\n")
+                return conn.respond(
+                    http.HTTPStatus.BAD_REQUEST, "rate must be a positive number (frames/s)\n"
+                )
         conn.stream_rate = rate  # type: ignore[attr-defined]  # read by _handler
         return None
 
-    def _token_ok(self, request: Request, query: dict[str, list[str]]) -> bool:
+    def _token_ok(self, auth: str, query: dict[str, list[str]]) -> bool:
         assert self.token is not None
         candidates = list(query.get("token", []))
-        auth = request.headers.get("Authorization", "")
         if auth.lower().startswith("bearer "):
             candidates.append(auth[7:].strip())
         want = self.token.encode()
@@ -230,7 +250,11 @@ class StreamServer:
         if file is None:
             return conn.respond(http.HTTPStatus.NOT_FOUND, f"not found: {path}\n")
         body = self._read(file)
-        ctype = STATIC_TYPES.get(file.suffix) or mimetypes.guess_type(file.name)[0] or "application/octet-stream"
+        ctype = (
+            STATIC_TYPES.get(file.suffix)
+            or mimetypes.guess_type(file.name)[0]
+            or "application/octet-stream"
+        )
         headers = Headers(
             [
                 ("Content-Type", ctype),
@@ -301,4 +325,4 @@ class StreamServer:
             self.hub.remove_client(client)  # type: ignore[arg-type]
 
 
-__all__ = ["StreamServer", "MAX_INCOMING", "STREAM_PATH"]
+__all__ = ["MAX_INCOMING", "STREAM_PATH", "StreamServer"]

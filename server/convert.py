@@ -53,7 +53,9 @@ def correction_message(rev: Revision) -> dict[str, Any]:
     }
 
 
-def stats_base(stats: Stats | None, *, clients: int, hub_fps: float, stats_age_s: float | None) -> dict[str, Any]:
+def stats_base(
+    stats: Stats | None, *, clients: int, hub_fps: float, stats_age_s: float | None
+) -> dict[str, Any]:
     """The part of the stats message common to every client (client fields added per client)."""
     s = stats or Stats()
     return {

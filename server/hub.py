@@ -126,7 +126,9 @@ class Hub:
         self._session_payload: bytes | None = None
         self._stats: Stats | None = None
         self._stats_t: float | None = None
-        self._stats_base: dict[str, Any] = stats_base(None, clients=0, hub_fps=0.0, stats_age_s=None)
+        self._stats_base: dict[str, Any] = stats_base(
+            None, clients=0, hub_fps=0.0, stats_age_s=None
+        )
         self.frames = RateMeter()
         self.frames_without_session = 0
         self.encode_errors = 0
@@ -179,7 +181,10 @@ class Hub:
         """Once a second: refresh the common stats and mark a stats message due per client."""
         age = None if self._stats_t is None else round(time.monotonic() - self._stats_t, 3)
         self._stats_base = stats_base(
-            self._stats, clients=len(self.clients), hub_fps=round(self.frames.read(), 2), stats_age_s=age
+            self._stats,
+            clients=len(self.clients),
+            hub_fps=round(self.frames.read(), 2),
+            stats_age_s=age,
         )
         for c in self.clients:
             c.stats_due = True

@@ -63,7 +63,9 @@ PIXELS_JS = """(() => {
 def chromium_binary() -> str:
     path = shutil.which("chromium") or shutil.which("chromium-browser")
     if path is None:
-        pytest.skip("chromium not installed (Debian package `chromium`; scripts/system-deps.sh installs it)")
+        pytest.skip(
+            "chromium not installed (Debian package `chromium`; scripts/system-deps.sh installs it)"
+        )
     if not THREE.exists():
         pytest.skip("three.js not installed: run `npm ci` in server/dashboard (make setup)")
     return path
@@ -92,7 +94,9 @@ class Cdp:
             elif "method" in msg:
                 self.events.append(msg)
 
-    async def send(self, method: str, params: dict[str, Any] | None = None, *, browser: bool = False) -> Any:
+    async def send(
+        self, method: str, params: dict[str, Any] | None = None, *, browser: bool = False
+    ) -> Any:
         i = next(self.ids)
         msg: dict[str, Any] = {"id": i, "method": method, "params": params or {}}
         if self.session and not browser:
@@ -104,7 +108,8 @@ class Cdp:
 
     async def eval(self, expression: str) -> Any:
         res = await self.send(
-            "Runtime.evaluate", {"expression": expression, "returnByValue": True, "awaitPromise": True}
+            "Runtime.evaluate",
+            {"expression": expression, "returnByValue": True, "awaitPromise": True},
         )
         if "exceptionDetails" in res:
             raise AssertionError(f"page exception in {expression!r}: {res['exceptionDetails']}")
@@ -118,21 +123,37 @@ class Cdp:
             if value:
                 return value
             await asyncio.sleep(0.1)
-        errors = [e for e in self.events if e["method"] in ("Runtime.exceptionThrown", "Log.entryAdded")]
-        raise AssertionError(f"timed out waiting for {expression!r} (last {value!r}); page events: {errors[-5:]}")
+        errors = [
+            e for e in self.events if e["method"] in ("Runtime.exceptionThrown", "Log.entryAdded")
+        ]
+        raise AssertionError(
+            f"timed out waiting for {expression!r} (last {value!r}); page events: {errors[-5:]}"
+        )
 
 
 @contextlib.asynccontextmanager
 async def chromium(binary: str):
     with tempfile.TemporaryDirectory(prefix="qtm-live-chromium-") as profile:
-        proc = subprocess.Popen(
-            [
-                binary, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                "--disable-dev-shm-usage", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-                f"--user-data-dir={profile}", "--remote-debugging-port=0", "--window-size=1024,768",
+        proc = await asyncio.create_subprocess_exec(
+            *[
+                binary,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--disable-dev-shm-usage",
+                "--enable-unsafe-swiftshader",
+                "--use-angle=swiftshader",
+                f"--user-data-dir={profile}",
+                "--remote-debugging-port=0",
+                "--window-size=1024,768",
                 "about:blank",
             ],
+            stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
@@ -140,14 +161,16 @@ async def chromium(binary: str):
             port_file = Path(profile) / "DevToolsActivePort"
             deadline = time.monotonic() + 30
             while not (port_file.exists() and len(port_file.read_text().split()) >= 2):
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"chromium did not start (exit code {proc.poll()})")
+                if proc.returncode is not None or time.monotonic() > deadline:
+                    pytest.fail(f"chromium did not start (exit code {proc.returncode})")
                 await asyncio.sleep(0.1)
             port, path = port_file.read_text().split()[:2]
             async with connect(f"ws://127.0.0.1:{port}{path}", max_size=2**26) as ws:
                 cdp = Cdp(ws)
                 target = await cdp.send("Target.createTarget", {"url": "about:blank"})
-                att = await cdp.send("Target.attachToTarget", {"targetId": target["targetId"], "flatten": True})
+                att = await cdp.send(
+                    "Target.attachToTarget", {"targetId": target["targetId"], "flatten": True}
+                )
                 cdp.session = att["sessionId"]
                 for domain in ("Page", "Runtime", "Log"):
                     await cdp.send(f"{domain}.enable")
@@ -159,11 +182,13 @@ async def chromium(binary: str):
                 yield cdp
                 cdp.reader.cancel()
         finally:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            if proc.returncode is None:
+                proc.terminate()
+                try:
+                    await asyncio.wait_for(proc.wait(), 10)
+                except TimeoutError:
+                    proc.kill()
+                    await proc.wait()
 
 
 def swimmer_frames(ms, rate: float = 100.0):
@@ -216,7 +241,9 @@ async def test_dashboard_draws_live_labelled_markers():
     try:
         async with chromium(binary) as page:
             await page.send("Page.navigate", {"url": server.url})
-            await page.wait_for("window.qtmLive && window.qtmLive.framesReceived > 100 && window.qtmLive.markersDrawn > 0")
+            await page.wait_for(
+                "window.qtmLive && window.qtmLive.framesReceived > 100 && window.qtmLive.markersDrawn > 0"
+            )
             assert await page.eval("window.qtmLive.webgl") is True
             assert await page.eval("window.qtmLive.error") is None
 
@@ -233,11 +260,17 @@ async def test_dashboard_draws_live_labelled_markers():
             for name in ms.labels:
                 assert name in text, f"label {name} not shown"
             await page.wait_for("Number(document.getElementById('fps').textContent) > 50")
-            assert await page.eval("document.getElementById('qtm-state').textContent") == "streaming"
-            assert "synthetic test swimmer" in await page.eval("document.getElementById('source').textContent")
+            assert (
+                await page.eval("document.getElementById('qtm-state').textContent") == "streaming"
+            )
+            assert "synthetic test swimmer" in await page.eval(
+                "document.getElementById('source').textContent"
+            )
 
             # Coaching figures computed live from the labelled markers.
-            speed = await page.wait_for("window.qtmLive.coaching && window.qtmLive.coaching.pelvisSpeed_ms")
+            speed = await page.wait_for(
+                "window.qtmLive.coaching && window.qtmLive.coaching.pelvisSpeed_ms"
+            )
             assert math.isclose(speed, SPEED_MM_S / 1000, abs_tol=0.1), speed
             heading = await page.eval("window.qtmLive.coaching.heading_deg")
             assert abs(heading) < 10, heading  # swimming along +x
@@ -251,14 +284,18 @@ async def test_dashboard_draws_live_labelled_markers():
             assert await page.eval("window.qtmLive.framesReceived") > received + 20
             # What the counters claim is really on the canvas (pixels of the frozen view): a
             # bone at the midpoint of LKNEE-LCALF, and a grey unlabelled point.
-            bone_px = await page.eval(PIXELS_JS % "mid(qtmLive.screenPosition('LKNEE'), qtmLive.screenPosition('LCALF'))")
+            bone_px = await page.eval(
+                PIXELS_JS % "mid(qtmLive.screenPosition('LKNEE'), qtmLive.screenPosition('LCALF'))"
+            )
             assert bone_px["bright"] > 0, bone_px
             ghost = await page.eval("qtmLive.lastFrame.unlabelled[0].slice(0, 3)")
             ghost_px = await page.eval(PIXELS_JS % f"qtmLive.project({ghost})")
             assert ghost_px["grey"] > 0, ghost_px
 
             pos = await page.eval("window.qtmLive.screenPosition('LHEAD')")
-            await page.send("Input.dispatchMouseEvent", {"type": "mouseMoved", "x": pos["x"], "y": pos["y"]})
+            await page.send(
+                "Input.dispatchMouseEvent", {"type": "mouseMoved", "x": pos["x"], "y": pos["y"]}
+            )
             tip = await page.wait_for(
                 "!document.getElementById('tooltip').classList.contains('hidden') && "
                 "document.getElementById('tooltip').textContent"
@@ -286,10 +323,14 @@ async def test_dashboard_draws_live_labelled_markers():
             stop = asyncio.Event()
             feeder = asyncio.create_task(feed(server, ms, stop))
             before = await page.eval("window.qtmLive.framesReceived")
-            await page.wait_for(f"window.qtmLive.connected && window.qtmLive.framesReceived > {before + 50}", 30)
+            await page.wait_for(
+                f"window.qtmLive.connected && window.qtmLive.framesReceived > {before + 50}", 30
+            )
             await page.wait_for("document.getElementById('banner').classList.contains('hidden')")
             (OUTPUT / "dashboard-reconnected.png").write_bytes(
-                base64.b64decode((await page.send("Page.captureScreenshot", {"format": "png"}))["data"])
+                base64.b64decode(
+                    (await page.send("Page.captureScreenshot", {"format": "png"}))["data"]
+                )
             )
             errors = [e for e in page.events if e["method"] == "Runtime.exceptionThrown"]
             assert not errors, errors
