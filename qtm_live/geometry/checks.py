@@ -39,8 +39,10 @@ class Context:
         tol = self.tol.angle(step, f"angle at {real[0]} in {'-'.join(real)}", thesis_deg, std)
         return AngleCheck(vertex, p, q, mean, tol)
 
-    def pelvis_plane(self, step: str, target: str) -> PlaneCheck:
-        """Which side of the pelvis plane (SPINE, LWAIST, RWAIST) the target lies, and how far."""
+    def pelvis_plane(self, step: str, target: str) -> PlaneCheck | None:
+        """Which side of the pelvis plane (SPINE, LWAIST, RWAIST) the target lies on, when the
+        reference keeps it clearly on one side (|mean| > 2 std and > PLANE_MIN_MM), and with a
+        calibration also how far from it (mean within the derived tolerance)."""
         ix = self.ref.markerset.index
         p = self.ref.positions
         sd = signed_plane_distance(p[:, ix[target]][:, None, :], p[:, ix["SPINE"]], p[:, ix["LWAIST"]], p[:, ix["RWAIST"]])[:, 0]
@@ -50,17 +52,22 @@ class Context:
             sd = signed_plane_distance(t[:, ix[target]][:, None, :], t[:, ix["SPINE"]], t[:, ix["LWAIST"]], t[:, ix["RWAIST"]])[:, 0]
             sd = sd * self.ref.scale * self.ref._tpose_scale()
         mean, std = float(np.mean(sd)), float(np.std(sd))
+        margin = tol = None
+        if abs(mean) > max(2 * std, PLANE_MIN_MM):
+            margin = self.tol.fixed(step, f"{target} side of pelvis plane: margin (25 % of {mean:.0f} mm)", PLANE_MARGIN * abs(mean), "mm")
         if self.tol._adaptive:
-            tol = self.tol.distance(step, f"{target} side of pelvis plane", None, std)
-        else:  # T-pose only: the right side of the plane, with room for bending
-            tol = self.tol.fixed(step, f"{target} side of pelvis plane", max(abs(mean), PLANE_FLOOR_MM), "mm")
-        return PlaneCheck("SPINE", "LWAIST", "RWAIST", mean, tol)
+            tol = self.tol.distance(step, f"{target} distance from pelvis plane", None, std)
+        if margin is None and tol is None:
+            return None
+        return PlaneCheck("SPINE", "LWAIST", "RWAIST", mean, margin, tol)
 
     # -- adaptive anchors ----------------------------------------------------------------------
     def augment(self, lab: Labelling, step: str, target: Target) -> Target:
         """With a calibration, make every distance check also a rigidity check (the candidate's
-        distance may vary only as much as the trial's did), and add the labelled markers whose
-        distance to the target varied least in the trial as extra anchors (up to MAX_ANCHORS).
+        distance may vary only as much as the trial's did), and add the pelvis markers whose
+        distance to the target varied little in the trial as extra anchors (the pelvis is the
+        rigid base of the body; farther markers move with other joints and mislead when the take's
+        motion differs from the trial's).
         An elbow swinging past the hip meets the hip's mean distances by chance, not its
         constancy. With the T-pose alone (no variation known) the thesis's checks stand."""
         if not self.tol._adaptive:
@@ -74,7 +81,8 @@ class Context:
             checks.append(c)
         have = {c.ref for c in checks} | {target.marker}
         options = []
-        for m, name in enumerate(lab.labels):
+        for name in ANCHOR_MARKERS:
+            m = self._i(name)
             if name in have or not np.any(lab.owner[:, m] >= 0):
                 continue
             mean, std = self.ref.distance(ti, m)
@@ -89,11 +97,14 @@ class Context:
     def match(self, lab: Labelling, step: str, targets: list[Target]) -> dict[str, list[int]]:
         targets = [self.augment(lab, step, t) for t in targets]
         for t in targets:
-            if not t.planes:
-                t.planes.append(self.pelvis_plane(step, t.marker))
+            plane = self.pelvis_plane(step, t.marker)
+            if not t.planes and plane is not None:
+                t.planes.append(plane)
         return match_targets(lab, step, targets, self.tol.params.near_fraction)
 
 
 MAX_ANCHORS = 3
-PLANE_FLOOR_MM = 100.0
+ANCHOR_MARKERS = ("SPINE", "LWAIST", "RWAIST")
+PLANE_MIN_MM = 40.0
+PLANE_MARGIN = 0.25
 ANCHOR_MAX_STD_MM = 20.0  # only near-rigid relations make good anchors

@@ -26,7 +26,7 @@ def run(lab: Labelling, ctx: Context) -> dict[str, list[int]]:
         pair_distance=ctx.dist(STEP, "LHEAD", "RHEAD", th["pair"], th["std"]),
         angles=[ctx.angle(STEP, "LSHO", "A", "B", th["angle"], names), ctx.angle(STEP, "RSHO", "B", "A", th["angle"], names)],
         side_refs=("LSHO", "RSHO"),
-        planes=[ctx.pelvis_plane(STEP, "LHEAD")],
+        planes=[c for c in [ctx.pelvis_plane(STEP, "LHEAD")] if c is not None],
     )
     out = match_pairs(lab, STEP, spec, ctx.tol.params.near_fraction)
     rest = ctx.match(lab, STEP, [

@@ -16,7 +16,8 @@ import numpy as np
 from qtm_live.geometry.state import Labelling
 from qtm_live.geometry.take import angle_at, distances, nan_mean_std
 
-MIN_STD_SAMPLES = 3  # a std from fewer samples says nothing about rigidity
+MIN_STD_SAMPLES = 3
+MIN_DISTANCE_CHECKS = 2  # a std from fewer samples says nothing about rigidity
 AMBIGUITY_FRACTION = 0.05  # side-deciding distances closer than 5 % of their mean are ambiguous
 
 
@@ -41,15 +42,17 @@ class AngleCheck:
 
 @dataclass
 class PlaneCheck:
-    """Signed distance of the candidate from the plane through a, b, c (normal (b-a)x(c-a)).
-    Distances and angles cannot tell a point from its mirror image through the plane of its
-    references (the knees mirror the shoulders through the pelvis); this side of the plane can."""
+    """The candidate's side of the plane through a, b, c (normal (b-a)x(c-a)). Distances and
+    angles cannot tell a point from its mirror image through the plane of its references (the
+    knees mirror the shoulders through the pelvis); this can. `expected` is the reference's mean
+    signed distance; the candidate's mean must lie on that side, at least `margin` from it."""
 
     a: str
     b: str
     c: str
     expected: float
-    tol: float
+    margin: float | None  # one-sided: the side of the plane (None: no side requirement)
+    tol: float | None = None  # two-sided: |mean - expected| < tol (from a calibration's spread)
 
 
 @dataclass
@@ -72,32 +75,42 @@ def _point(lab: Labelling, name: str, cand_pos: np.ndarray) -> np.ndarray:
 
 
 def evaluate(lab: Labelling, target: Target, cand: np.ndarray, cand_pos: np.ndarray) -> Evaluation:
-    """Costs of candidate tracklets `cand` (positions (frames, k, 3)) for one target."""
+    """Costs of candidate tracklets `cand` (positions (frames, k, 3)) for one target.
+
+    A check whose reference is never seen with the candidate is skipped, but at least
+    MIN_DISTANCE_CHECKS distance checks (all of them if fewer) and every plane check must be
+    evaluable: the thesis needed the whole triangle in one frame, which fragments rarely give."""
     k = cand.size
     cost = np.zeros(k)
+    evaluable = np.zeros(k, dtype=np.int64)
     frame_cost = np.full((lab.take.n_frames, k), np.nan)
     for chk in target.distances:
         d = distances(cand_pos, lab.trajectory(chk.ref))
         mean, std, n = nan_mean_std(d)
         err = np.abs(mean - chk.expected) / chk.tol
-        err[n == 0] = np.inf
         if chk.std_max is not None:
             s = np.where(n >= MIN_STD_SAMPLES, std / chk.std_max, 0.0)
             err = np.maximum(err, s)
-        cost = np.maximum(cost, err)
+        evaluable += n > 0
+        cost = np.fmax(cost, np.where(n > 0, err, np.nan))
         frame_cost = np.fmax(frame_cost, np.abs(d - chk.expected) / chk.tol)
+    need = min(MIN_DISTANCE_CHECKS, len(target.distances))
+    cost[evaluable < need] = np.inf
     for chk in target.planes:
         sd = signed_plane_distance(cand_pos, lab.trajectory(chk.a), lab.trajectory(chk.b), lab.trajectory(chk.c))
         mean, _, n = nan_mean_std(sd)
-        err = np.abs(mean - chk.expected) / chk.tol
+        err = np.zeros_like(mean)
+        if chk.margin is not None:  # 0 at `margin` on the right side, 1 on the plane
+            err = np.maximum(err, np.maximum(0.0, chk.margin - np.sign(chk.expected) * mean) / chk.margin)
+        if chk.tol is not None:
+            err = np.maximum(err, np.abs(mean - chk.expected) / chk.tol)
         err[n == 0] = np.inf
         cost = np.maximum(cost, err)
     for chk in target.angles:
         a = angle_at(_point(lab, chk.vertex, cand_pos), _point(lab, chk.p, cand_pos), _point(lab, chk.q, cand_pos))
         mean, _, n = nan_mean_std(a)
         err = np.abs(mean - chk.expected) / chk.tol
-        err[n == 0] = np.inf
-        cost = np.maximum(cost, err)
+        cost = np.fmax(cost, np.where(n > 0, err, np.nan))
     return Evaluation(np.where(np.isnan(cost), np.inf, cost), frame_cost)
 
 
@@ -243,4 +256,18 @@ def match_pairs(lab: Labelling, step: str, spec: PairSpec, near_fraction: float 
             first, last = lab.take.span(int(cand[li]))
             lab.log.add("ambiguous_side", step, f"{spec.left}/{spec.right}", first, last,
                         (int(cand[li]), int(cand[ri])), f"side margin {margin:.0f} mm")
+    return out
+
+
+def explain(lab: Labelling, target: Target, t: int) -> list[tuple[str, float]]:
+    """Each check's normalised error for tracklet t (for reports and debugging)."""
+    cand = np.array([t])
+    pos = lab.working_positions(cand)
+    out = []
+    for chk in target.distances:
+        out.append((f"d({chk.ref})", float(evaluate(lab, Target(target.marker, [chk]), cand, pos).cost[0])))
+    for chk in target.planes:
+        out.append(("plane", float(evaluate(lab, Target(target.marker, [], planes=[chk]), cand, pos).cost[0])))
+    for chk in target.angles:
+        out.append((f"angle@{chk.vertex}", float(evaluate(lab, Target(target.marker, [], [chk]), cand, pos).cost[0])))
     return out

@@ -24,6 +24,7 @@ from qtm_live.geometry.tolerances import ToleranceParams, Tolerances
 from qtm_live.markerset import MarkerSet
 
 PELVIS = ("SPINE", "LWAIST", "RWAIST")
+SWEEPS = 2
 CHAIN = (
     ("shoulders", shoulders.run), ("chest", chest.run), ("stomach", stomach.run), ("roi", roi.run),
     ("hips", hips.run), ("knees", knees.run), ("calves_ankles", calves_ankles.run), ("head", head.run),
@@ -70,6 +71,34 @@ class CleanResult:
                          first_frame=source.first_frame, source=source.source, measured=measured)
 
 
+def _pelvis_perimeter(lab: Labelling) -> float:
+    p = [lab.trajectory(n) for n in PELVIS]
+    per = np.linalg.norm(p[0] - p[1], axis=1) + np.linalg.norm(p[0] - p[2], axis=1) + np.linalg.norm(p[1] - p[2], axis=1)
+    per = per[~np.isnan(per)]
+    return float(np.median(per)) if per.size else float("nan")
+
+
+def _reference(lab: Labelling, ms: MarkerSet, calibration: Recording | None, mode: str, rate: float) -> Reference:
+    """The reference body: a calibration trial, the synthetic swimmer, or the scaled T-pose."""
+    if mode not in ("auto", "synthetic", "tpose"):
+        raise ValueError(f"reference must be auto, synthetic or tpose, not {mode!r}")
+    if calibration is not None and mode == "auto":
+        return Reference.from_calibration(ms, calibration)
+    tpose = Reference.from_markerset(ms)
+    # The T-pose is a 1.75 m adult: the subject's stature from the pelvis triangle's size.
+    k = float(np.clip(_pelvis_perimeter(lab) / tpose.pelvis_size(), 0.6, 1.4)) if np.isfinite(_pelvis_perimeter(lab)) else 1.0
+    if mode == "tpose":
+        tpose.scale = k
+        tpose.source = f"tpose (scaled x{k:.3f} by the pelvis)"
+        return tpose
+    from qtm_live.geometry.calibration import synthetic_calibration
+
+    height = ms.reference_height_mm * k
+    ref = Reference.from_calibration(ms, synthetic_calibration(ms, height, rate), name="synthetic swimmer")
+    ref.source = f"synthetic swimmer range of motion at {height:.0f} mm (stature from the pelvis)"
+    return ref
+
+
 def pelvis_owner_from_labels(point_label: np.ndarray, present: np.ndarray, ms: MarkerSet) -> np.ndarray:
     """(frames, 3) tracklet per pelvis marker per frame from per-tracklet labels (e.g. truth, or a
     vote over a live pelvis stage's per-frame output). Two tracklets in one frame: the longer."""
@@ -84,9 +113,10 @@ def pelvis_owner_from_labels(point_label: np.ndarray, present: np.ndarray, ms: M
 
 def label_take(rec: Recording, ms: MarkerSet, *, calibration: Recording | None = None,
                pelvis_owner: np.ndarray | None = None, pelvis_source: str = "given",
-               tolerance_params: ToleranceParams | None = None) -> CleanResult:
+               tolerance_params: ToleranceParams | None = None, reference: str = "auto") -> CleanResult:
     """Label a raw take. `pelvis_owner` (frames, 3): tracklet of SPINE, LWAIST, RWAIST per frame
-    (from `pelvis_source.detect` or truth)."""
+    (from `pelvis_source.detect` or truth). reference: "auto" (the calibration trial if given,
+    else the synthetic swimmer's range of motion), "synthetic" or "tpose" (thesis tolerances)."""
     t0 = time.perf_counter()
     take = Take.from_recording(rec)
     lab = Labelling(take, ms.labels)
@@ -98,24 +128,26 @@ def label_take(rec: Recording, ms: MarkerSet, *, calibration: Recording | None =
         lab.owner[:, ms.index[name]] = pelvis_owner[:, j]
         used = pelvis_owner[:, j][pelvis_owner[:, j] >= 0]
         lab.used[np.unique(used)] = True
-    ref = Reference.from_calibration(ms, calibration) if calibration is not None else Reference.from_markerset(ms)
-    if calibration is None:
-        # The T-pose is a 1.75 m adult: scale it to the subject by the pelvis triangle's size.
-        p = [lab.trajectory(n) for n in PELVIS]
-        per = np.linalg.norm(p[0] - p[1], axis=1) + np.linalg.norm(p[0] - p[2], axis=1) + np.linalg.norm(p[1] - p[2], axis=1)
-        per = per[~np.isnan(per)]
-        if per.size:
-            ref.scale = float(np.clip(np.median(per) / ref.pelvis_size(), 0.6, 1.4))
+    ref = _reference(lab, ms, calibration, reference, rec.rate)
     tol = Tolerances(tolerance_params or ToleranceParams(), adaptive_ok=ref.has_variation)
     ctx = Context(ref, tol)
     result = CleanResult(lab, ref, tol, ms, pelvis_source)
     result.seconds["setup"] = time.perf_counter() - t0
     result.counts["pelvis"] = {n: len(lab.tracklets_of(n)) for n in PELVIS}
-    for name, fn in CHAIN:
-        t1 = time.perf_counter()
-        out = fn(lab, ctx)
-        result.seconds[name] = time.perf_counter() - t1
-        result.counts[name] = out if isinstance(out, int) else {k: len(v) for k, v in out.items()}
+    for sweep in range(SWEEPS):
+        # A second sweep finds fragments whose references were unlabelled the first time round
+        # (a calf seen only while its knee was occluded, but next to the now-labelled ankle).
+        for name, fn in CHAIN:
+            if sweep and name == "roi":
+                continue
+            t1 = time.perf_counter()
+            out = fn(lab, ctx)
+            result.seconds[name] = result.seconds.get(name, 0.0) + time.perf_counter() - t1
+            got = out if isinstance(out, int) else {k: len(v) for k, v in out.items()}
+            if sweep == 0:
+                result.counts[name] = got
+            elif isinstance(got, dict):
+                result.counts[name] = {k: result.counts[name][k] + v for k, v in got.items()}
     t1 = time.perf_counter()
     result.counts["leftover_noise"] = leftover.run(lab)
     result.reconstructed = reconstruct.run(lab, ref)

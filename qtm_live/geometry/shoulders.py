@@ -24,7 +24,7 @@ def run(lab: Labelling, ctx: Context) -> dict[str, list[int]]:
         angles=[ctx.angle(STEP, "A", "SPINE", "B", th["angle"], names),
                 ctx.angle(STEP, "B", "SPINE", "A", th["angle"], names)],
         side_refs=("LWAIST", "RWAIST"),
-        planes=[ctx.pelvis_plane(STEP, "LSHO")],
+        planes=[c for c in [ctx.pelvis_plane(STEP, "LSHO")] if c is not None],
     )
     out = match_pairs(lab, STEP, spec, ctx.tol.params.near_fraction)
     rest = ctx.match(lab, STEP, [
