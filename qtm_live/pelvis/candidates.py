@@ -1,0 +1,162 @@
+"""Candidate pelvis triangles among the current frame's points (thesis algorithm 4, online).
+
+Steps, all vectorised over the window of recent frames:
+1. pairs whose current length could be a pelvis side (marker-set length +- tolerance: keeps the
+   candidate set bounded) and whose length SD over the frames both were seen is < sd_distance;
+2. triangles whose three sides are all such pairs, seen together on enough frames;
+3. per triangle: non-collinear, angle SDs < sd_angle, spine chosen (largest angle as the thesis
+   does when the subject's spine angle dominates, else the vertex that best fits the reference),
+   isosceles (spine-waist lengths and waist angles equal within tolerance), spine angle larger
+   than the other two together (when the reference has that property), and the table 4-2
+   comparison of the window-mean lengths and angles with the reference.
+The majority-axis checks of algorithm 5 are applied to the survivors by `majority_axis`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qtm_live.pelvis.reference import PelvisReference
+from qtm_live.pelvis.tolerances import Tolerances
+from qtm_live.pelvis.window import PointWindow
+
+
+@dataclass(frozen=True)
+class Triangle:
+    """A candidate pelvis: window slots (spine, waist 1, waist 2), waists in no particular side
+    order, and how far its mean geometry is from the reference (normalised by tolerances)."""
+
+    slots: tuple[int, int, int]
+    cost: float
+    common_rows: np.ndarray  # window rows (oldest first index) where all three were seen
+
+
+def _angles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Interior angles (..., 3) in degrees at a, b, c."""
+
+    def ang(p, q, r):
+        u, v = q - p, r - p
+        cos = np.sum(u * v, -1) / (np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1) + 1e-9)
+        return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+    return np.stack([ang(a, b, c), ang(b, c, a), ang(c, a, b)], axis=-1)
+
+
+def find_triangles(
+    window: PointWindow,
+    slots: np.ndarray,
+    ref: PelvisReference,
+    tol: Tolerances,
+    min_common: int,
+    max_triangles: int = 64,
+) -> list[Triangle]:
+    """Candidate pelvis triangles among `slots` (the current frame's usable points)."""
+    n = len(slots)
+    if n < 3 or window.filled < min_common:
+        return []
+    hist = window.ordered(slots).astype(np.float64)  # (F, n, 3)
+    cur = hist[-1]
+    d_now = np.linalg.norm(cur[:, None, :] - cur[None, :, :], axis=-1)
+    sw, ww = ref.d_spine_waist, ref.d_waists
+    lo_sw, hi_sw = min(ref.d_spine_left, ref.d_spine_right) - tol.side_mm, max(ref.d_spine_left, ref.d_spine_right) + tol.side_mm
+    side_ok = (d_now > lo_sw) & (d_now < hi_sw)
+    base_ok = np.abs(d_now - ww) < tol.side_mm
+    plaus = np.triu(side_ok | base_ok, 1)
+    ii, jj = np.nonzero(plaus)
+    if len(ii) < 3:
+        return []
+    # Rigidity of the plausible pairs over the window.
+    dd = np.linalg.norm(hist[:, ii] - hist[:, jj], axis=-1)  # (F, m)
+    seen = np.isfinite(dd)
+    cnt = seen.sum(axis=0)
+    with np.errstate(invalid="ignore"):
+        sd = np.nanstd(np.where(seen, dd, np.nan), axis=0) if dd.size else np.zeros(0)
+    rigid = (cnt >= min_common) & (sd < tol.sd_distance_mm)
+    if rigid.sum() < 3:
+        return []
+    adj = np.zeros((n, n), bool)
+    adj[ii[rigid], jj[rigid]] = True
+    adj |= adj.T
+    # Triangles i < j < k with all three sides rigid.
+    a, b = np.nonzero(np.triu(adj, 1))
+    common = adj[a] & adj[b]  # (pairs, n): third vertices adjacent to both
+    pi, kk = np.nonzero(common)
+    keep = kk > b[pi]
+    A, B, C = a[pi[keep]], b[pi[keep]], kk[keep]
+    if len(A) == 0:
+        return []
+    if len(A) > 4 * max_triangles:  # a rigid cluster of noise: bound the work
+        A, B, C = A[: 4 * max_triangles], B[: 4 * max_triangles], C[: 4 * max_triangles]
+    pa, pb, pc = hist[:, A], hist[:, B], hist[:, C]  # (F, T, 3)
+    both = np.isfinite(pa[..., 0]) & np.isfinite(pb[..., 0]) & np.isfinite(pc[..., 0])
+    ok = both.sum(axis=0) >= min_common
+    # Non-collinear in the current frame (area against the longest side squared).
+    area2 = np.linalg.norm(np.cross(pb[-1] - pa[-1], pc[-1] - pa[-1]), axis=-1)
+    ok &= area2 > 0.05 * np.maximum(d_now[A, B], d_now[A, C]) ** 2
+    if not ok.any():
+        return []
+    A, B, C, pa, pb, pc, both = A[ok], B[ok], C[ok], pa[:, ok], pb[:, ok], pc[:, ok], both[:, ok]
+    ang = _angles(pa, pb, pc)  # (F, T, 3) at A, B, C
+    ang = np.where(both[..., None], ang, np.nan)
+    with np.errstate(invalid="ignore"):
+        ang_mean = np.nanmean(ang, axis=0)
+        ang_sd = np.nanstd(ang, axis=0)
+    # Side lengths (window means): opposite A is BC, etc.
+    def mean_len(p, q):
+        d = np.where(both, np.linalg.norm(p - q, axis=-1), np.nan)
+        return np.nanmean(d, axis=0)
+
+    l_bc, l_ac, l_ab = mean_len(pb, pc), mean_len(pa, pc), mean_len(pa, pb)
+    verts = np.stack([A, B, C], axis=1)  # (T, 3) indices into slots
+    # For spine at vertex v: its two sides and the base.
+    sides = np.stack(
+        [
+            np.stack([l_ab, l_ac, l_bc], 1),  # spine A: sides AB, AC; base BC
+            np.stack([l_ab, l_bc, l_ac], 1),  # spine B: BA, BC; base AC
+            np.stack([l_ac, l_bc, l_ab], 1),  # spine C: CA, CB; base AB
+        ],
+        axis=1,
+    )  # (T, 3 choices, 3)
+    others = np.array([[1, 2], [0, 2], [0, 1]])
+    m_sp, m_w = ref.angles[0], 0.5 * (ref.angles[1] + ref.angles[2])
+    fit = (
+        np.abs(sides[..., 0] - sw) + np.abs(sides[..., 1] - sw) + np.abs(sides[..., 2] - ww)
+    ) / tol.side_mm + (
+        np.abs(ang_mean - m_sp) / tol.spine_angle_deg
+        + (np.abs(ang_mean[:, others[:, 0]] - m_w) + np.abs(ang_mean[:, others[:, 1]] - m_w)) / tol.waist_angle_deg
+    )
+    if ref.spine_dominant:
+        spine = np.argmax(ang_mean, axis=1)
+    else:
+        spine = np.argmin(fit, axis=1)
+    t = np.arange(len(A))
+    w1, w2 = others[spine, 0], others[spine, 1]
+    th_sp, th_w1, th_w2 = ang_mean[t, spine], ang_mean[t, w1], ang_mean[t, w2]
+    d1, d2, dw = sides[t, spine, 0], sides[t, spine, 1], sides[t, spine, 2]
+    good = np.all(ang_sd < tol.sd_angle_deg, axis=1)
+    good &= np.abs(d1 - d2) < tol.side_mm
+    good &= np.abs(th_w1 - th_w2) < tol.waist_angle_deg
+    if ref.spine_dominant:
+        good &= th_sp > th_w1 + th_w2
+    # Table 4-2: comparison with the marker set (or calibration) values.
+    good &= np.abs(th_sp - m_sp) < tol.spine_angle_deg
+    good &= (np.abs(th_w1 - m_w) < tol.waist_angle_deg) & (np.abs(th_w2 - m_w) < tol.waist_angle_deg)
+    good &= (np.abs(d1 - sw) < tol.side_mm) & (np.abs(d2 - sw) < tol.side_mm) & (np.abs(dw - ww) < tol.side_mm)
+    cost = (
+        (np.abs(d1 - sw) + np.abs(d2 - sw) + np.abs(dw - ww)) / tol.side_mm
+        + np.abs(th_sp - m_sp) / tol.spine_angle_deg
+        + (np.abs(th_w1 - m_w) + np.abs(th_w2 - m_w)) / tol.waist_angle_deg
+    )
+    out = []
+    for k in np.flatnonzero(good)[np.argsort(cost[good])][:max_triangles]:
+        v = verts[k]
+        out.append(
+            Triangle(
+                slots=(int(slots[v[spine[k]]]), int(slots[v[w1[k]]]), int(slots[v[w2[k]]])),
+                cost=float(cost[k]),
+                common_rows=np.flatnonzero(both[:, k]),
+            )
+        )
+    return out

@@ -1,0 +1,97 @@
+"""Telling the left waist from the right without a person (thesis algorithm 6, plus chirality).
+
+A pelvis triangle is isosceles, so its geometry alone cannot say which waist is left. Three kinds
+of evidence, each a signed number (positive: waist 1 is the LEFT waist), are combined by the
+tracker as they arrive:
+
+- chirality / template: for each of the two hypotheses the body frame follows from the triangle
+  (y from right to left waist, the triangle's normal tilted by the subject's pelvis tilt gives up
+  and the spine gives forward). Under the wrong one the body is upside down, so the trunk and hip
+  markers (CHST, STOM, shoulders, head, hips) are predicted where there are none. The mean
+  (capped) distance from each predicted marker to the nearest point is compared. Labelled CHST or
+  STOM from upstream, when present, are used directly. Needs no history;
+- direction of travel: swimmers travel head first, so a fast pelvis moves along body +z; weak;
+- translation (algorithm 6): the previous triangle moved by its spine's displacement onto the new
+  one; the waist it lands nearer keeps the side. Only as good as the gap is short.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qtm_live.pelvis.reference import PelvisReference, triangle_axes
+
+
+def body_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference) -> np.ndarray:
+    """(3, 3) body axes (columns, world coordinates) from a labelled pelvis triangle."""
+    return triangle_axes(s, left, right) @ ref.tilt.T
+
+
+def template_evidence(
+    points: np.ndarray,
+    s: np.ndarray,
+    w1: np.ndarray,
+    w2: np.ndarray,
+    ref: PelvisReference,
+    cap_mm: float,
+) -> tuple[float, float]:
+    """(evidence, best score): evidence = score(W1 right) - score(W1 left) in mm, where a
+    hypothesis' score is the mean over template markers of the distance to the nearest point,
+    capped at cap_mm. `points` are the other usable points of the frame (pelvis excluded)."""
+    if len(points) == 0 or len(ref.template) == 0:
+        return 0.0, cap_mm
+    centre = (s + w1 + w2) / 3.0
+    # Both hypotheses at once: axes (2, 3, 3), predicted template (2, k, 3).
+    axes = triangle_axes(np.stack([s, s]), np.stack([w1, w2]), np.stack([w2, w1])) @ ref.tilt.T
+    pred = centre + np.einsum("kj,hij->hki", ref.template, axes)
+    diff = pred[:, :, None, :] - points[None, None, :, :]
+    d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))  # (2, k)
+    scores = np.minimum(d, cap_mm).mean(axis=1)
+    return float(scores[1] - scores[0]), float(scores.min())
+
+
+def labelled_evidence(
+    points: np.ndarray,
+    labels: np.ndarray,
+    s: np.ndarray,
+    w1: np.ndarray,
+    w2: np.ndarray,
+    ref: PelvisReference,
+    label_index: dict[str, int],
+) -> float:
+    """Same comparison for points an upstream stage already labelled as template markers
+    (CHST, STOM, ...): distance to the predicted position under each hypothesis (mm)."""
+    want = {label_index[n]: k for k, n in enumerate(ref.template_names) if n in label_index}
+    rows = [(i, want[int(lab)]) for i, lab in enumerate(labels) if int(lab) in want]
+    if not rows:
+        return 0.0
+    pi, ti = np.array(rows).T
+    centre = (s + w1 + w2) / 3.0
+    out = []
+    for left, right in ((w1, w2), (w2, w1)):
+        pred = centre + ref.template[ti] @ body_axes(s, left, right, ref).T
+        out.append(float(np.linalg.norm(pred - points[pi], axis=1).sum()))
+    return out[1] - out[0]
+
+
+def travel_evidence(velocity: np.ndarray, s: np.ndarray, w1: np.ndarray, w2: np.ndarray, ref: PelvisReference, min_speed: float) -> float:
+    """Head-first travel: +1 .. -1 as the pelvis velocity points along body +z of hypothesis
+    W1-left rather than W1-right, zero below min_speed (mm/s)."""
+    speed = float(np.linalg.norm(velocity))
+    if not np.isfinite(speed) or speed < min_speed:
+        return 0.0
+    za = body_axes(s, w1, w2, ref)[:, 2]
+    zb = body_axes(s, w2, w1, ref)[:, 2]
+    return float(velocity @ (za - zb)) / (2.0 * speed)
+
+
+def translation_evidence(
+    prev_s: np.ndarray, prev_left: np.ndarray, prev_right: np.ndarray, s: np.ndarray, w1: np.ndarray, w2: np.ndarray
+) -> float:
+    """Algorithm 6: move the previous triangle by its spine's displacement; positive (mm) when
+    W1 lies nearer the moved left waist (and W2 nearer the moved right waist) than the reverse."""
+    shift = s - prev_s
+    lp, rp = prev_left + shift, prev_right + shift
+    same = np.linalg.norm(lp - w1) + np.linalg.norm(rp - w2)
+    swap = np.linalg.norm(lp - w2) + np.linalg.norm(rp - w1)
+    return float(swap - same)

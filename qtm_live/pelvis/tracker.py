@@ -1,0 +1,408 @@
+"""The pelvis tracker: finds the pelvis, keeps its identity through tracklet breaks, decides sides.
+
+Per frame (usable points only):
+1. the window takes the frame;
+2. with an identity, each of SPINE/LWAIST/RWAIST is looked up by its key (stitched track id or
+   trajectory id); a point that jumped too far or breaks the triangle's lengths is dropped;
+3. missing markers are predicted from the motion of the visible ones (two visible: the rigid
+   motion of their segment; one: its translation; none: the median motion of the keyed points
+   around the pelvis) and re-acquired when a new point appears where one is predicted with the
+   right lengths to the others: this is how identity survives a tracklet break with no stitching;
+4. whenever fewer than three are measured, candidate triangles are searched (algorithms 4 and 5,
+   then the template gate); a candidate that extends the tracked markers completes them, and with
+   nothing tracked the best candidate starts a new identity, its sides from the translation
+   (algorithm 6) from the last pelvis seen, the template/chirality test and the travel direction;
+5. with three measured, the side evidence keeps accumulating, and swaps the waists if it turns.
+
+States: `searching` (no identity yet, or forgotten), `found` (identity held and a pelvis marker
+measured, or coasting on predicted positions up to `coast_frames`), `lost` (identity held, none
+measured for longer; the positions stay as last carried, for the labeller).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from qtm_live.pelvis import side
+from qtm_live.pelvis.candidates import Triangle, find_triangles
+from qtm_live.pelvis.evidence import SideEvidence
+from qtm_live.pelvis.majority_axis import majority_axis_ok
+from qtm_live.pelvis.reference import PelvisReference, triangle_axes
+from qtm_live.pelvis.tolerances import Tolerances
+from qtm_live.pelvis.window import PointWindow
+
+SPINE, LEFT, RIGHT = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    window_frames: int = 20
+    min_common_frames: int = 10
+    coast_frames: int = 50
+    forget_frames: int = 500
+    max_speed_mm_s: float = 4000.0
+    rate: float = 100.0
+    reacquire_mm: float = 40.0
+    template_cap_mm: float = 120.0
+    template_gate_mm: float = 80.0
+    template_scale_mm: float = 20.0
+    translation_scale_mm: float = 30.0
+    translation_max_gap_frames: int = 100
+    travel_min_speed_mm_s: float = 400.0
+    travel_weight: float = 0.3
+    side_every: int = 2
+    use_majority_axis: bool = True
+    majority_axis_max_points: int = 25
+    max_slots: int = 256
+
+
+@dataclass
+class PelvisResult:
+    """What the tracker says about the newest frame."""
+
+    state: str
+    points: tuple[int, int, int]  # indices into the frame's usable-point arrays, -1 if absent
+    keys: tuple[int, int, int]
+    positions: np.ndarray | None  # (3, 3) float64 spine, left, right (measured or carried)
+    measured: int
+    age_frames: int  # frames since a pelvis marker was last measured
+    side_confidence: float
+    side_evidence: str
+
+
+class PelvisTracker:
+    def __init__(self, ref: PelvisReference, tol: Tolerances, cfg: TrackerConfig):
+        self.ref, self.tol, self.cfg = ref, tol, cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self.window = PointWindow(self.cfg.window_frames, self.cfg.max_slots)
+        self.keys = np.full(3, -1, np.int64)
+        self.est: np.ndarray | None = None  # (3, 3)
+        self.seen_t = np.full(3, -(10**9), np.int64)  # frame each marker was last measured
+        self.evidence = SideEvidence()
+        self.has_identity = False
+        self.last_full: np.ndarray | None = None  # (3, 3) last frame all three were measured
+        self.last_full_t = -(10**9)
+        self.bad_template = 0
+        self.centres: deque[np.ndarray] = deque(maxlen=11)
+        self.spin = np.zeros(3)
+        self._prev_axes: np.ndarray | None = None
+        self._prev_axes_t = -(10**9)
+        self.t = -1
+
+    # -- helpers --------------------------------------------------------------------------
+    def _dt(self) -> float:
+        return 1.0 / self.cfg.rate
+
+    def _ref_len(self, i: int, j: int) -> float:
+        r = self.ref
+        table = {(0, 1): r.d_spine_left, (0, 2): r.d_spine_right, (1, 2): r.d_waists}
+        return table[(min(i, j), max(i, j))]
+
+    def _neighbours(self, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions before and now of the keyed points seen in both of the last two frames
+        near the pelvis (hips, trunk, thighs): they carry the pelvis while it is hidden."""
+        w = self.window
+        if w.filled < 2:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        now, before = w.pos[w.row], w.pos[w.row_at(1)]
+        both = np.isfinite(now[:, 0]) & np.isfinite(before[:, 0])
+        d = np.linalg.norm(before - centre, axis=1)
+        near = both & (d < 450.0 * self.ref.scale)
+        near[self._pelvis_slots()] = False
+        return before[near].astype(np.float64), now[near].astype(np.float64)
+
+    def _pelvis_slots(self) -> list[int]:
+        return [self.window.slot_of[int(k)] for k in self.keys if k >= 0 and int(k) in self.window.slot_of]
+
+    def _learn_spin(self, full: np.ndarray) -> None:
+        """Angular velocity (rotation vector per frame, smoothed) from consecutive frames with
+        all three pelvis markers measured: the prior for the rotation nobody can see."""
+        axes = triangle_axes(full[0], full[1], full[2])
+        if self._prev_axes is not None and self._prev_axes_t == self.t - 1:
+            rv = _rotvec(axes @ self._prev_axes.T)
+            self.spin = 0.7 * self.spin + 0.3 * rv
+        self._prev_axes, self._prev_axes_t = axes, self.t
+
+    def _predict(self, meas: list[np.ndarray | None]) -> np.ndarray:
+        """Positions of all three from the measured ones and the previous estimate: the previous
+        triangle turned by the last angular velocity (constant-spin prior, decaying), then the
+        smallest motion that puts it on the visible markers; with none visible, moved by the
+        median motion of the points around it."""
+        prev = self.est
+        vis = [i for i in range(3) if meas[i] is not None]
+        if len(vis) == 3:
+            full = np.array(meas, dtype=np.float64)
+            self._learn_spin(full)
+            return full
+        self.spin *= 0.99
+        c = prev.mean(axis=0)
+        out = (prev - c) @ _rotmat(self.spin).T + c
+        if len(vis) == 2:
+            a, b = vis
+            rot = _min_rotation(out[b] - out[a], meas[b] - meas[a])
+            m0, m1 = 0.5 * (out[a] + out[b]), 0.5 * (meas[a] + meas[b])
+            out = (out - m0) @ rot.T + m1
+        elif len(vis) == 1:
+            out = out + (meas[vis[0]] - out[vis[0]])
+        else:
+            nb_before, nb_now = self._neighbours(c)
+            if len(nb_now):
+                out = out + np.median(nb_now - nb_before, axis=0)
+        for i in vis:
+            out[i] = meas[i]
+        return out
+
+    # -- the step -------------------------------------------------------------------------
+    def step(self, keys: np.ndarray, pos: np.ndarray, labels: np.ndarray | None = None, label_index=None) -> PelvisResult:
+        self.t += 1
+        self._keys_now = keys
+        slots = self.window.push(keys, pos)
+        pos64 = pos.astype(np.float64)
+        index_of = {int(k): i for i, k in enumerate(keys.tolist())}
+        points = [-1, -1, -1]
+        if self.has_identity:
+            points = self._follow(index_of, pos64)
+        measured = sum(p >= 0 for p in points)
+        if measured < 3:
+            points = self._search(slots, pos64, keys, points, measured, labels, label_index)
+            measured = sum(p >= 0 for p in points)
+        if measured == 3 and self.has_identity and self.t % self.cfg.side_every == 0:
+            self._check_body(pos64, points, labels, label_index)
+            points = [-1 if k < 0 else index_of.get(int(k), -1) for k in self.keys]
+            measured = sum(p >= 0 for p in points)
+        if self.est is not None:
+            self.centres.append(self.est.mean(axis=0))
+        return self._result(points, measured)
+
+    def _follow(self, index_of: dict[int, int], pos: np.ndarray) -> list[int]:
+        points = [index_of.get(int(k), -1) if k >= 0 else -1 for k in self.keys]
+        meas: list[np.ndarray | None] = [pos[p] if p >= 0 else None for p in points]
+        # A point that moved faster than a body can, or breaks the triangle, is not ours.
+        for i in range(3):
+            if meas[i] is None:
+                continue
+            gap = self.t - self.seen_t[i]
+            limit = self.cfg.max_speed_mm_s * self._dt() * max(gap, 1) + 40.0 * self.ref.scale
+            if np.linalg.norm(meas[i] - self.est[i]) > limit:
+                meas[i], points[i], self.keys[i] = None, -1, -1
+        vis = [i for i in range(3) if meas[i] is not None]
+        for a in vis:
+            for b in vis:
+                if a < b and meas[a] is not None and meas[b] is not None:
+                    if abs(np.linalg.norm(meas[a] - meas[b]) - self._ref_len(a, b)) > 2.0 * self.tol.side_mm:
+                        # Drop the one farther from where it was expected.
+                        worse = a if np.linalg.norm(meas[a] - self.est[a]) > np.linalg.norm(meas[b] - self.est[b]) else b
+                        meas[worse], points[worse], self.keys[worse] = None, -1, -1
+        self.est = self._predict(meas)
+        # Re-acquire missing markers at their predicted positions.
+        taken = set(p for p in points if p >= 0)
+        for i in range(3):
+            if points[i] >= 0:
+                continue
+            gap = self.t - self.seen_t[i]
+            radius = min(self.cfg.reacquire_mm + 2.0 * gap, 3.0 * self.cfg.reacquire_mm) * self.ref.scale
+            d = np.linalg.norm(pos - self.est[i], axis=1)
+            order = np.argsort(d)
+            for p in order[:4]:
+                if d[p] > radius:
+                    break
+                if int(p) in taken:
+                    continue
+                if all(
+                    abs(np.linalg.norm(pos[p] - pos[points[j]]) - self._ref_len(i, j)) < self.tol.side_mm
+                    for j in range(3)
+                    if points[j] >= 0
+                ):
+                    points[i] = int(p)
+                    taken.add(int(p))
+                    self.keys[i] = self._key_at(p)
+                    self.est[i] = pos[p]
+                    break
+        for i in range(3):
+            if points[i] >= 0:
+                self.seen_t[i] = self.t
+        if any(p >= 0 for p in points) and all(p >= 0 for p in points):
+            self.last_full, self.last_full_t = self.est.copy(), self.t
+        if self.t - int(self.seen_t.max()) > self.cfg.forget_frames:
+            self.has_identity = False
+        return points
+
+    def _key_at(self, p: int) -> int:
+        return int(self._keys_now[p])
+
+    def _candidates(self, slots: np.ndarray) -> list[Triangle]:
+        tris = find_triangles(self.window, slots[slots >= 0], self.ref, self.tol, self.cfg.min_common_frames)
+        if self.cfg.use_majority_axis:
+            tris = [t for t in tris if majority_axis_ok(self.window, t, self.tol, self.cfg.majority_axis_max_points)[0]]
+        return tris
+
+    def _search(self, slots, pos, keys, points, measured, labels, label_index) -> list[int]:
+        tris = self._candidates(slots)
+        if not tris:
+            return points
+        slot_to_idx = {int(s): i for i, s in enumerate(slots.tolist()) if s >= 0}
+        if self.has_identity and measured > 0:
+            # Complete the tracked markers from a candidate holding them in the same roles.
+            for tri in tris:
+                idx = [slot_to_idx[s] for s in tri.slots]
+                for order in ((0, 1, 2), (0, 2, 1)):
+                    cand = [idx[order[0]], idx[order[1]], idx[order[2]]]
+                    if all(points[i] < 0 or points[i] == cand[i] for i in range(3)):
+                        for i in range(3):
+                            if points[i] < 0:
+                                points[i] = cand[i]
+                                self.keys[i] = int(keys[cand[i]])
+                                self.seen_t[i] = self.t
+                        self.est = np.array([pos[p] for p in points])
+                        self.last_full, self.last_full_t = self.est.copy(), self.t
+                        return points
+            return points
+        # Nothing tracked: start an identity from the best candidate that fits a body.
+        best = None
+        for tri in tris[:8]:
+            idx = [slot_to_idx[s] for s in tri.slots]
+            others = np.ones(len(pos), bool)
+            others[idx] = False
+            s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
+            delta, score = side.template_evidence(pos[others], s_, w1, w2, self.ref, self.cfg.template_cap_mm * self.ref.scale)
+            if score > self.cfg.template_gate_mm * self.ref.scale:
+                continue
+            total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale)
+            if best is None or total < best[0]:
+                best = (total, idx, delta)
+        if best is None:
+            return points
+        _, idx, delta = best
+        s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
+        value = delta / self.cfg.template_scale_mm
+        source = "template"
+        if labels is not None and label_index is not None:
+            lab = side.labelled_evidence(pos, labels, s_, w1, w2, self.ref, label_index)
+            if lab:
+                value += lab / self.cfg.template_scale_mm
+                source = "labels+template"
+        gap = self.t - self.last_full_t
+        if self.last_full is not None and gap <= self.cfg.translation_max_gap_frames:
+            tr = side.translation_evidence(*self.last_full, s_, w1, w2)
+            weight = float(np.exp(-gap / max(self.cfg.translation_max_gap_frames / 3.0, 1.0)))
+            value += weight * tr / self.cfg.translation_scale_mm
+            source += "+translation"
+        trav = self._travel(s_, w1, w2)
+        if trav:
+            value += self.cfg.travel_weight * trav
+            source += "+travel"
+        swap = self.evidence.start(value, source)
+        if swap:
+            idx = [idx[0], idx[2], idx[1]]
+        self.keys = np.array([int(keys[i]) for i in idx], np.int64)
+        self.est = np.array([pos[i] for i in idx])
+        self.seen_t[:] = self.t
+        self.has_identity = True
+        self.bad_template = 0
+        self.last_full, self.last_full_t = self.est.copy(), self.t
+        return list(idx)
+
+    def _travel(self, s, w1, w2) -> float:
+        if len(self.centres) < self.centres.maxlen:
+            return 0.0
+        v = (self.centres[-1] - self.centres[0]) / ((len(self.centres) - 1) * self._dt())
+        return side.travel_evidence(v, s, w1, w2, self.ref, self.cfg.travel_min_speed_mm_s)
+
+    def _check_body(self, pos, points, labels, label_index) -> None:
+        """With all three measured: keep weighing the sides (template, labels, travel), and
+        drop an identity whose surroundings stopped looking like a body for a while."""
+        s_, l_, r_ = (pos[p] for p in points)
+        others = np.ones(len(pos), bool)
+        others[points] = False
+        cap = self.cfg.template_cap_mm * self.ref.scale
+        delta, score = side.template_evidence(pos[others], s_, l_, r_, self.ref, cap)
+        if score > self.cfg.template_gate_mm * self.ref.scale * 1.25:
+            self.bad_template += 1
+            if self.bad_template * self.cfg.side_every > self.cfg.coast_frames:
+                self.has_identity = False
+                self.keys[:] = -1
+                return
+        else:
+            self.bad_template = 0
+        value = delta / self.cfg.template_scale_mm
+        if labels is not None and label_index is not None:
+            value += side.labelled_evidence(pos, labels, s_, l_, r_, self.ref, label_index) / self.cfg.template_scale_mm
+        value += self.cfg.travel_weight * self._travel(s_, l_, r_)
+        if self.evidence.add(value, "template"):
+            self.keys[[LEFT, RIGHT]] = self.keys[[RIGHT, LEFT]]
+            self.est[[LEFT, RIGHT]] = self.est[[RIGHT, LEFT]]
+            self.seen_t[[LEFT, RIGHT]] = self.seen_t[[RIGHT, LEFT]]
+
+    def _result(self, points: list[int], measured: int) -> PelvisResult:
+        if not self.has_identity or self.est is None:
+            state = "searching"
+        else:
+            age = self.t - int(self.seen_t.max())
+            state = "found" if age <= self.cfg.coast_frames else "lost"
+        age = 0 if self.est is None else int(self.t - int(self.seen_t.max()))
+        return PelvisResult(
+            state=state,
+            points=tuple(points),  # type: ignore[arg-type]
+            keys=tuple(int(k) for k in self.keys),  # type: ignore[arg-type]
+            positions=None if self.est is None else self.est.copy(),
+            measured=measured,
+            age_frames=age,
+            side_confidence=self.evidence.confidence if self.has_identity else 0.0,
+            side_evidence=self.evidence.source if self.has_identity else "none",
+        )
+
+
+def _rotvec(r: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (small angles in practice)."""
+    angle = float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))
+    v = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * v
+    if angle > np.pi - 1e-3:  # a half turn between frames is no motion a body makes
+        return np.zeros(3)
+    return v * (angle / (2.0 * np.sin(angle)))
+
+
+def _rotmat(rv: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues)."""
+    angle = float(np.linalg.norm(rv))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = rv / angle
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * kx @ kx
+
+
+def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Weighted least-squares rigid motion (rot, t) with dst ~ src @ rot.T + t; None when the
+    points are (nearly) collinear, so the rotation about their line is unknown."""
+    w = w / w.sum()
+    cs, cd = w @ src, w @ dst
+    h = (src - cs).T @ ((dst - cd) * w[:, None])
+    u, sv, vt = np.linalg.svd(h)
+    if sv[1] < 1e-3 * max(sv[0], 1e-12):
+        return None
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return rot, cd - rot @ cs
+
+
+def _min_rotation(u0: np.ndarray, u1: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking direction u0 to direction u1 (Rodrigues)."""
+    a = u0 / (np.linalg.norm(u0) + 1e-12)
+    b = u1 / (np.linalg.norm(u1) + 1e-12)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -0.999999:  # opposite: any perpendicular axis
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1.0 + c)

@@ -1,0 +1,149 @@
+"""Pelvis stage: find SPINE / LWAIST / RWAIST live, keep them, and tell left from right.
+
+Reads the usable points (flags == 0) and their identities (stitched track ids, else trajectory
+ids), runs `qtm_live.pelvis.PelvisTracker`, labels the pelvis points it measured (pinned for the
+labellers downstream) and publishes
+
+    meta["pelvis"] = {"state": "found" | "searching" | "lost",
+                      "points": [i_spine, i_lwaist, i_rwaist],   # this frame's indices, -1 absent
+                      "track_ids": [...],                         # identity keys' track/trajectory ids
+                      "side_confidence": float, "side_evidence": str,
+                      "positions": (3, 3) float64 or None,        # measured or carried, mm
+                      "measured": int, "age_frames": int}
+
+`positions` is what the align stage turns into a transform; while no pelvis marker is measured
+they are carried by the motion of the points around the pelvis, for `coast_s` (state found),
+then held (state lost). All tolerances are thesis values (mm, degrees) scaled to the subject
+when the context has a calibration trial.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from qtm_live.frame import Frame
+from qtm_live.pelvis.reference import PelvisReference, reference_from_calibration, reference_from_markerset
+from qtm_live.pelvis.tolerances import Tolerances
+from qtm_live.pelvis.tracker import PelvisTracker, TrackerConfig
+from qtm_live.stages.base import Stage, StageContext, StageParams, register_stage
+
+
+class PelvisParams(StageParams):
+    # Sliding window (seconds): rigidity is judged over it; a triangle needs min_common_s together.
+    window_s: float = Field(0.2, gt=0)
+    min_common_s: float = Field(0.1, gt=0)
+    # Thesis tolerances (table 4-1 / 4-2 / 4-12), mm and degrees, for the marker-set-sized subject.
+    sd_distance_mm: float = Field(5.0, gt=0)
+    side_mm: float = Field(24.0, gt=0)
+    sd_angle_deg: float = Field(3.5, gt=0)
+    waist_angle_deg: float = Field(5.0, gt=0)
+    spine_angle_deg: float = Field(6.0, gt=0)
+    maj_spine_mm: float = Field(145.0, gt=0)
+    maj_symmetry_mm: float = Field(89.0, gt=0)
+    maj_sww_deg: float = Field(35.4, gt=0)
+    maj_ww_deg: float = Field(15.2, gt=0)
+    use_majority_axis: bool = True
+    # The axis is computed on the emptiest frame of the window; with more points than the marker
+    # set plus this many near the candidate, noise was not cleaned and the checks are skipped.
+    majority_axis_extra_points: int = Field(4, ge=0)
+    pca_radius_mm: float = Field(1100.0, gt=0)
+    # Tracking.
+    coast_s: float = Field(0.5, ge=0)
+    forget_s: float = Field(5.0, ge=0)
+    max_speed_mm_s: float = Field(4000.0, gt=0)
+    reacquire_mm: float = Field(40.0, gt=0)
+    # Side evidence and the body-template gate (mm, for the marker-set-sized subject).
+    template_cap_mm: float = Field(120.0, gt=0)
+    template_gate_mm: float = Field(80.0, gt=0)
+    template_scale_mm: float = Field(20.0, gt=0)
+    translation_scale_mm: float = Field(30.0, gt=0)
+    translation_max_gap_s: float = Field(1.0, ge=0)
+    travel_min_speed_mm_s: float = Field(400.0, ge=0)
+    travel_weight: float = Field(0.3, ge=0)
+    set_labels: bool = True
+
+
+def pelvis_reference(context: StageContext) -> PelvisReference:
+    """The subject's pelvis: from the calibration trial when given, else the marker set."""
+    if context.calibration is not None:
+        return reference_from_calibration(context.calibration, context.markerset)
+    return reference_from_markerset(context.markerset)
+
+
+@register_stage
+class PelvisStage(Stage):
+    name = "pelvis"
+    Params = PelvisParams
+    delay_frames = 0
+
+    def reset(self) -> None:
+        p: PelvisParams = self.params  # type: ignore[assignment]
+        self.ref = pelvis_reference(self.context)
+        rate = float(self.context.rate)
+        base = Tolerances(
+            sd_distance_mm=p.sd_distance_mm, side_mm=p.side_mm, sd_angle_deg=p.sd_angle_deg,
+            waist_angle_deg=p.waist_angle_deg, spine_angle_deg=p.spine_angle_deg,
+            maj_spine_mm=p.maj_spine_mm, maj_symmetry_mm=p.maj_symmetry_mm, maj_sww_deg=p.maj_sww_deg,
+            maj_ww_deg=p.maj_ww_deg, pca_radius_mm=p.pca_radius_mm,
+        )
+        self.tol = base.scaled(self.ref)
+        window = max(3, int(round(p.window_s * rate)))
+        cfg = TrackerConfig(
+            window_frames=window,
+            min_common_frames=min(window, max(3, int(round(p.min_common_s * rate)))),
+            coast_frames=int(round(p.coast_s * rate)),
+            forget_frames=int(round(p.forget_s * rate)),
+            max_speed_mm_s=p.max_speed_mm_s,
+            rate=rate,
+            reacquire_mm=p.reacquire_mm,
+            template_cap_mm=p.template_cap_mm,
+            template_gate_mm=p.template_gate_mm,
+            template_scale_mm=p.template_scale_mm,
+            translation_scale_mm=p.translation_scale_mm,
+            translation_max_gap_frames=int(round(p.translation_max_gap_s * rate)),
+            travel_min_speed_mm_s=p.travel_min_speed_mm_s,
+            travel_weight=p.travel_weight,
+            use_majority_axis=p.use_majority_axis,
+            majority_axis_max_points=self.context.markerset.n_markers + p.majority_axis_extra_points,
+        )
+        self.tracker = PelvisTracker(self.ref, self.tol, cfg)
+        ms = self.context.markerset
+        self.label_ids = np.array([ms.index[n] for n in ("SPINE", "LWAIST", "RWAIST")], np.int16)
+
+    def step(self, frame: Frame) -> Frame:
+        usable = np.flatnonzero(frame.flags == 0)
+        keys_all = np.where(frame.track_ids >= 0, 2 * frame.track_ids, 2 * frame.ids + 1)
+        labels_in = frame.labels[usable]
+        have_labels = bool((labels_in >= 0).any())
+        res = self.tracker.step(
+            keys_all[usable],
+            frame.positions[usable],
+            labels_in if have_labels else None,
+            self.context.markerset.index if have_labels else None,
+        )
+        points = [int(usable[i]) if i >= 0 else -1 for i in res.points]
+        # Keys back to the ids they came from: even keys are track ids, odd trajectory ids.
+        ids = [(-1 if k < 0 else (k // 2 if k % 2 == 0 else (k - 1) // 2)) for k in res.keys]
+        meta = {
+            "state": res.state,
+            "points": points,
+            "track_ids": ids,
+            "side_confidence": float(res.side_confidence),
+            "side_evidence": res.side_evidence,
+            "positions": None if res.positions is None else res.positions.copy(),
+            "measured": int(res.measured),
+            "age_frames": int(res.age_frames),
+        }
+        changes: dict = {"meta_update": {"pelvis": meta}}
+        if self.params.set_labels and any(p >= 0 for p in points):  # type: ignore[attr-defined]
+            labels = frame.labels.copy()
+            conf = frame.confidences.copy()
+            for role, p in enumerate(points):
+                if p < 0:
+                    continue
+                labels[p] = self.label_ids[role]
+                conf[p] = 0.99 if role == 0 else max(0.5, res.side_confidence) * 0.99
+            changes["labels"] = labels
+            changes["confidences"] = conf
+        return frame.evolve(**changes)
