@@ -74,7 +74,8 @@ def test_rigid_segments_stay_rigid():
             for j in members:
                 if i < j:
                     d = np.linalg.norm(motion.markers[:, i] - motion.markers[:, j], axis=1)
-                    assert d.max() - d.min() < 10.0, (seg.name, d.max() - d.min())
+                    # Skin wobble only: within a few mm of the median distance.
+                    assert np.abs(d - np.median(d)).max() < 5.0, (seg.name, np.abs(d - np.median(d)).max())
 
 
 def test_markers_inside_pool_and_feet_on_floor():
@@ -174,3 +175,10 @@ def test_height_scales_the_body():
     ds = np.linalg.norm(small.markers[0, h] - small.markers[0, a])
     dt = np.linalg.norm(tall.markers[0, h] - tall.markers[0, a])
     assert dt / ds == pytest.approx(2000 / 1500, rel=0.05)
+
+
+def test_frames_without_a_file(take):
+    frames = list(take.frames())
+    assert len(frames) == take.raw.n_frames
+    k = len(frames) // 2
+    np.testing.assert_array_equal(frames[k].ids, np.flatnonzero(take.raw.present[k]))

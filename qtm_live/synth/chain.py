@@ -73,7 +73,7 @@ def generate_motion(
     stroke_rate=None,
     speed=None,
     markerset: MarkerSet | None = None,
-    wobble_mm: float = 1.0,
+    wobble_mm: float = 0.7,
     rng: np.random.Generator | None = None,
 ) -> Motion:
     """Clean 21-marker trajectories of a chain of actions (no measurement noise).

@@ -32,6 +32,12 @@ class SynthTake:
     motion: Motion | None = field(default=None, repr=False)
     info: dict = field(default_factory=dict)
 
+    def frames(self):
+        """The raw take as pipeline `Frame`s (ids = raw point index), without writing a file."""
+        from qtm_live.c3dio import recording_frames
+
+        return recording_frames(self.raw)
+
     def write(self, path: str | Path) -> tuple[Path, Path, Path]:
         """Write `X.c3d` (raw), `X.truth.csv` and `X.clean.c3d` beside it; returns the paths."""
         path = Path(path)
