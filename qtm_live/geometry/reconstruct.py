@@ -4,11 +4,14 @@ calf-ankle) meets the sphere around the knee (radius knee-ankle).
 
 The thesis picked the point on the circle by hand in the first frame and carried it frame to
 frame by the calf's motion, correcting by hand. Here the point is chosen automatically: the
-circle's offset along the knee-calf axis and its radius come from the reference's knee-calf-ankle
-triangle, and the position around the axis (phase) is the reference's angle from the plane of
-hip, knee and calf (the leg's hinge plane, which rotates with the thigh and shank). Where the hip
-is not seen, the last frame's plane is carried by the segment's rigid motion (projected onto the
-new axis). Samples are marked RECONSTRUCTED, never measured."""
+circle (its offset along the knee-calf axis and its radius) comes from the reference's
+knee-calf-ankle triangle, and the position around the axis (phase) is the reference's angle
+from the plane of hip, knee and calf (the leg's hinge plane, which turns with thigh and shank).
+The circle is kept at the reference's size rather than re-intersected every frame: the ankle lies
+nearly on the knee-calf line, where the intersection multiplies knee-calf distance noise by
+about 3.5 (17 mm median error against 4 mm on the synthetic swimmer). Where the hip is not seen,
+the last frame's plane is carried by the segment's rigid motion (projected onto the new axis).
+Samples are marked RECONSTRUCTED, never measured."""
 
 from __future__ import annotations
 
@@ -35,37 +38,37 @@ def _plane_axes(k: np.ndarray, c: np.ndarray, h: np.ndarray) -> tuple[np.ndarray
     return x, y, np.cross(x, y)
 
 
-def reference_phase(ref: Reference, target: str) -> float:
-    """Angle (rad) of the target around the knee-calf axis, from the hip plane, in the reference."""
+def reference_local(ref: Reference, target: str) -> tuple[float, float, float]:
+    """The target in the knee frame (x along knee->calf, y towards the hip in the hinge plane):
+    offset along x, radius around x and phase (rad) from y, averaged over the reference."""
     ix = ref.markerset.index
     kn, ca, hi = RECIPES[target]
     p = ref.positions
     k, c, h, a = p[:, ix[kn]], p[:, ix[ca]], p[:, ix[hi]], p[:, ix[target]]
     if np.all(np.isnan(a[:, 0])) or np.all(np.isnan(h[:, 0])):
-        t = ref.markerset.tpose_array
+        t = ref.markerset.tpose_array * ref.scale
         k, c, h, a = t[None, ix[kn]], t[None, ix[ca]], t[None, ix[hi]], t[None, ix[target]]
     x, y, z = _plane_axes(k, c, h)
     v = a - k
-    phase = np.arctan2(np.sum(v * z, axis=-1), np.sum(v * y, axis=-1))
-    phase = phase[~np.isnan(phase)]
-    return float(np.arctan2(np.mean(np.sin(phase)), np.mean(np.cos(phase))))
+    along, vy, vz = np.sum(v * x, axis=-1), np.sum(v * y, axis=-1), np.sum(v * z, axis=-1)
+    ok = ~(np.isnan(along) | np.isnan(vy) | np.isnan(vz))
+    along, vy, vz = along[ok], vy[ok], vz[ok]
+    scale = ref.scale if ref.positions.shape[0] > 1 else 1.0
+    return float(np.mean(along)) * scale, float(np.mean(np.hypot(vy, vz))) * scale, float(np.arctan2(np.mean(vz), np.mean(vy)))
 
 
-def circle_points(k: np.ndarray, c: np.ndarray, r_ka: float, r_ca: float, y: np.ndarray, phase: float) -> np.ndarray:
-    """Points (frames, 3) on the two-sphere intersection circle at `phase` from direction y."""
+def circle_points(k: np.ndarray, c: np.ndarray, along: float, radius: float, y: np.ndarray, phase: float) -> np.ndarray:
+    """Points (frames, 3) on the circle `along` mm down the knee->calf axis, of `radius`, at
+    `phase` from direction y (projected perpendicular to the axis)."""
     x = _unit(c - k)
-    d = np.linalg.norm(c - k, axis=-1, keepdims=True)
-    a = (d * d + r_ka * r_ka - r_ca * r_ca) / (2 * d)
-    rho = np.sqrt(np.clip(r_ka * r_ka - a * a, 0.0, None))
     y = _unit(y - np.sum(y * x, axis=-1, keepdims=True) * x)
     z = np.cross(x, y)
-    return k + a * x + rho * (np.cos(phase) * y + np.sin(phase) * z)
+    return k + along * x + radius * (np.cos(phase) * y + np.sin(phase) * z)
 
 
 def run(lab: Labelling, ref: Reference) -> list[str]:
     """Reconstruct every recipe marker that has no sample in the whole take; returns them."""
     done = []
-    ix = ref.markerset.index
     for target, (kn, ca, hi) in RECIPES.items():
         m = lab.index(target)
         if np.any(lab.owner[:, m] >= 0):
@@ -75,9 +78,7 @@ def run(lab: Labelling, ref: Reference) -> list[str]:
         if not ok.any():
             lab.log.add("missing", STEP, target, 0, lab.take.n_frames - 1, (), f"never seen, and {kn}/{ca} never seen together: not reconstructed")
             continue
-        r_ka = ref.distance(ix[kn], ix[target])[0]
-        r_ca = ref.distance(ix[ca], ix[target])[0]
-        phase = reference_phase(ref, target)
+        along, radius, phase = reference_local(ref, target)
         _, y_hip, _ = _plane_axes(k, c, h)
         # Carry the hinge plane across frames without a hip: forward, then backward for the start.
         y = y_hip.copy()
@@ -90,12 +91,12 @@ def run(lab: Labelling, ref: Reference) -> list[str]:
                     y[f] = last
         use = ok & ~np.isnan(y[:, 0])
         pts = np.full((lab.take.n_frames, 3), np.nan)
-        pts[use] = circle_points(k[use], c[use], r_ka, r_ca, y[use], phase)
+        pts[use] = circle_points(k[use], c[use], along, radius, y[use], phase)
         lab.reconstructed[:, m] = pts.astype(np.float32)
         f = np.flatnonzero(use)
         if f.size:
             lab.log.add("reconstructed", STEP, target, f[0], f[-1], (),
-                        f"never seen; {f.size} frames on the {kn}/{ca} sphere circle (radii {r_ka:.0f}/{r_ca:.0f} mm, "
+                        f"never seen; {f.size} frames on the {kn}/{ca} sphere circle ({along:.0f} mm down the axis, radius {radius:.0f} mm, "
                         f"phase {np.degrees(phase):.0f} deg from the {hi} plane)")
             done.append(target)
     return done
