@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import re
 import subprocess
 import sys
@@ -95,9 +96,12 @@ def paced(path: Path, rate: float, n_frames: int, components: str) -> None:
     missing = n_frames - len(numbers)
     repeated = len(numbers) - len(set(numbers))
     elapsed_ms = (t[-1] - t[0]) / 1e6
-    drift_ms = elapsed_ms - (len(t) - 1) * period_ms
     ideal = t[0] / 1e6 + np.arange(len(t)) * period_ms
     lag = t / 1e6 - ideal
+    # Drift: how far the schedule moved between the first and the last second, using medians
+    # so one late first or last frame (a scheduler hiccup) does not pass for drift.
+    w = min(100, len(t) // 4)
+    drift_ms = float(np.median(lag[-w:]) - np.median(lag[:w]))
     print(f"paced {rate:g} Hz, {len(t)} frames ({elapsed_ms / 1e3:.1f} s), {components}:")
     print(f"  frames missing {missing}, repeated {repeated}")
     print(f"  inter-frame interval median {np.median(intervals):.3f} ms (period {period_ms:.3f})")
@@ -107,9 +111,13 @@ def paced(path: Path, rate: float, n_frames: int, components: str) -> None:
     )
     print(
         f"  drift over the take: {drift_ms:+.3f} ms = {drift_ms / period_ms:+.3f} frames "
-        f"(target < 1 frame); arrival lag vs ideal schedule median {np.median(lag):.3f} ms, "
-        f"max {lag.max():.3f} ms"
+        f"(target < 1 frame; median lag of the last {w} frames minus the first {w})"
     )
+    print(
+        f"  end to end: last frame {elapsed_ms - (len(t) - 1) * period_ms:+.3f} ms off the "
+        f"first frame's schedule; lag vs that schedule max {lag.max():.3f} ms"
+    )
+    print(f"  load average during the run: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 def throughput(path: Path, n_frames: int, components: str) -> None:
