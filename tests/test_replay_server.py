@@ -700,3 +700,17 @@ def test_command_options_and_take_loading(tmp_path):
     if not _synth_available("qtm_live.synth.corrupt"):
         with pytest.raises(ConfigError, match="--corrupt needs"):
             load_recording(build_parser().parse_args(["replay", str(path), "--corrupt"]))
+
+
+def test_stream_request_frequency_and_divisor_selection():
+    from qtm_live.rt.protocol import StreamRequest
+
+    comps = (ComponentType.POINTS_3D,)
+    f100 = StreamRequest(comps, "frequency", 100)
+    sent = [i for i in range(2400) if f100.wants(i, 240.0)]  # 10 s of a 240 Hz take
+    assert len(sent) == 1000 and sent[0] == 0
+    assert set(np.diff(sent)) <= {2, 3}  # evenly spread, never bunched
+    assert all(StreamRequest(comps, "frequency", 500).wants(i, 240.0) for i in range(10))
+    d3 = StreamRequest(comps, "divisor", 3)
+    assert [i for i in range(10) if d3.wants(i, 100.0)] == [0, 3, 6, 9]
+    assert all(StreamRequest(comps).wants(i, 100.0) for i in range(10))
