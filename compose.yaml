@@ -3,7 +3,7 @@
 services:
   replay:
     build: .
-    command: ["qtm-live", "replay", "tests/data/demo_take.c3d", "--host", "0.0.0.0", "--loop"]
+    command: ["qtm-live", "replay", "tests/data/synth_d02_front_crawl.c3d", "--host", "0.0.0.0", "--loop"]
     expose: ["22223"]
 
   redis:

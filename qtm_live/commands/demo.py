@@ -11,7 +11,7 @@ from qtm_live.commands.run import add_publish_arguments, parse_speed
 from qtm_live.errors import ConfigError
 from qtm_live.live import LiveOptions, run_live
 
-DEMO_TAKE = Path(__file__).resolve().parents[2] / "tests" / "data" / "demo_take.c3d"
+DEMO_TAKE = Path(__file__).resolve().parents[2] / "tests" / "data" / "synth_d02_front_crawl.c3d"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
