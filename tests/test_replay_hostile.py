@@ -76,7 +76,10 @@ async def test_random_bytes_do_not_hurt_the_server(server):
         if k % 2:
             w.close()  # some hang up at once, some wait for the server's answer
         else:
-            await asyncio.wait_for(r.read(), 5)  # the server answers and closes, or waits
+            try:  # the server answers and closes, or waits for the rest of a plausible packet
+                await asyncio.wait_for(r.read(), 1)
+            except TimeoutError:
+                pass
             w.close()
     await wait_for(lambda: len(server.clients) == 0)
     await healthy_stream(server.port)
