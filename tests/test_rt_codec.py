@@ -330,3 +330,10 @@ def test_codec_is_pure_no_io_imports():
             elif isinstance(node, ast.ImportFrom) and node.module:
                 names = [node.module.split(".")[0]]
             assert not forbidden & set(names), f"{path.name} imports {forbidden & set(names)}"
+
+
+def test_read_only_inputs_are_accepted():
+    pos = np.frombuffer(np.arange(6, dtype=np.float32).tobytes(), np.float32).reshape(2, 3)
+    assert not pos.flags.writeable
+    raw = codec.encode_component(Points3D(pos, np.frombuffer(b"\0" * 8, np.float32)))
+    assert len(raw) == 16 + 2 * 16

@@ -250,8 +250,12 @@ def _as_vector(values, n: int, dtype, name: str) -> np.ndarray:
 
 
 def _qtm_nan(values: np.ndarray) -> np.ndarray:
-    out = values.copy() if np.isnan(values).any() else values
-    out[np.isnan(out)] = QTM_NAN
+    """Values with every NaN as QTM's all-bits-set NaN (a copy only when there is a NaN)."""
+    nan = np.isnan(values)
+    if not nan.any():
+        return values
+    out = values.copy()
+    out[nan] = QTM_NAN
     return out
 
 
