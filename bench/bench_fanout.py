@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import multiprocessing as mp
 import sys
 import time
@@ -30,10 +29,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from qtm_live.frame import Frame  # noqa: E402
-from qtm_live.markerset import load_markerset  # noqa: E402
-from qtm_live.session import SessionInfo  # noqa: E402
-from server.app import StreamServer  # noqa: E402
+from qtm_live.frame import Frame
+from qtm_live.markerset import load_markerset
+from qtm_live.session import SessionInfo
+from server.app import StreamServer
 
 
 def make_frames(ms, n: int) -> list[Frame]:
