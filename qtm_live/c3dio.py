@@ -81,10 +81,26 @@ class Recording:
         )
 
 
-def _string_list(reader, group: str, param: str) -> list[str]:
+_MAX_STRINGS = 65535  # POINT:USED is 16-bit: no label list is longer
+
+
+def _string_list(reader, group: str, param: str, path: Path) -> list[str]:
     p = reader.get(f"{group}:{param}")
     if p is None:
         return []
+    # The c3d package builds a string array one element at a time from the declared
+    # dimensions. A zero word length makes the data 0 bytes long whatever the other
+    # dimensions say, so (0, 255, 255, 255) is 16 million empty strings and minutes of work.
+    # A label list has at most one string per point (65535), and its bytes must be there.
+    dims = [int(d) for d in p.dimensions]
+    n_strings = int(np.prod(dims[1:], dtype=object)) if len(dims) > 1 else 1
+    need = p.num_elements * abs(p.bytes_per_element or 1)
+    held = len(p.bytes or b"")
+    if n_strings > _MAX_STRINGS or need > held:
+        raise C3DError(
+            f"{path}: parameter {group}:{param} has impossible dimensions {dims} "
+            f"({n_strings} strings, {need} bytes declared, {held} held)"
+        )
     try:
         values = p.string_array
     except Exception:  # noqa: BLE001 - malformed string arrays show up in odd ways
@@ -108,22 +124,24 @@ def read_c3d(path: str | Path) -> Recording:
             warnings.simplefilter("always")
             reader = c3d.Reader(io.BytesIO(data))
             n_points = int(reader.point_used)
-            labels = _string_list(reader, "POINT", "LABELS")
+            labels = _string_list(reader, "POINT", "LABELS", path)
             # More than 255 points: the rest follow in LABELS2, LABELS3, ... (a C3D dimension
             # is one byte). Bounded by the point count so a hostile file cannot loop long.
             for k in range(2, 2 + n_points // 255 + 1):
                 if reader.get(f"POINT:LABELS{k}") is None:
                     break
-                labels += _string_list(reader, "POINT", f"LABELS{k}")
+                labels += _string_list(reader, "POINT", f"LABELS{k}", path)
             labels = labels[:n_points]
             labels += [f"*{i}" for i in range(len(labels), n_points)]
             rate = float(reader.point_rate)
             units = (reader.get("POINT:UNITS").string_value.strip().lower()
                      if reader.get("POINT:UNITS") is not None else "mm")
             n_expected = int(reader.last_frame) - int(reader.first_frame) + 1
+            frame_bytes = _check_data_size(reader, n_expected, len(data), path)
             frames = []
-            for _, points, _analog in reader.read_frames(copy=True, check_nan=True):
-                frames.append(points)
+            if frame_bytes > 0:  # frames of no data: nothing to read (and no 4e9-step loop)
+                for _, points, _analog in reader.read_frames(copy=True, check_nan=True):
+                    frames.append(points)
         eof = [w for w in caught if "end of file" in str(w.message).lower()]
         if eof:
             raise C3DError(f"{path}: truncated C3D: data ends at frame index {len(frames)}")
@@ -131,6 +149,8 @@ def read_c3d(path: str | Path) -> Recording:
         raise
     except Exception as exc:  # noqa: BLE001 - the c3d package raises many kinds on bad files
         raise C3DError(f"{path}: not a readable C3D file ({type(exc).__name__}: {_short(exc)})") from None
+    if frame_bytes == 0:
+        frames = [np.zeros((n_points, 5), np.float32)] * n_expected
     if n_expected < 0 or len(frames) != n_expected:
         raise C3DError(f"{path}: truncated C3D: header promises {n_expected} frames, found {len(frames)}")
     if not np.isfinite(rate) or rate <= 0:
@@ -156,6 +176,38 @@ def read_c3d(path: str | Path) -> Recording:
         first_frame=int(reader.first_frame),
         source=str(path),
     )
+
+
+# A file whose frames hold no data (no points, no analog) is degenerate; a header can still
+# claim billions of such frames. Beyond this many (over a day at 100 Hz) it is refused.
+_MAX_EMPTY_FRAMES = 10_000_000
+
+
+def _check_data_size(reader, n_expected: int, n_bytes: int, path: Path) -> int:
+    """Bytes per frame, after checking the header's frame count against the file's length.
+
+    Done before reading any frame: the c3d package loops over the promised frames, so a
+    hostile count must be refused up front. Sizes follow `c3d.Reader.read_frames`.
+    """
+    if n_expected < 0:
+        raise C3DError(
+            f"{path}: invalid frame range {int(reader.first_frame)}..{int(reader.last_frame)}"
+        )
+    word = 4 if reader.point_scale < 0 else 2  # float or 16-bit integer data
+    per_frame = 4 * int(reader.point_used) * word
+    if int(reader.analog_used) > 0:
+        per_frame += int(reader.analog_used) * int(reader.analog_per_frame) * word
+    start = (int(reader.header.data_block) - 1) * 512
+    available = max(n_bytes - start, 0)
+    if per_frame == 0:
+        if n_expected > _MAX_EMPTY_FRAMES:
+            raise C3DError(f"{path}: header promises {n_expected} frames that hold no data")
+    elif n_expected * per_frame > available:
+        raise C3DError(
+            f"{path}: truncated C3D: header promises {n_expected} frames of {per_frame} bytes, "
+            f"the file holds {available // per_frame}"
+        )
+    return per_frame
 
 
 def _short(exc: BaseException) -> str:
