@@ -1,0 +1,58 @@
+"""Cleaning, step 1 (thesis 4.3.1.2): flag points that carry no information.
+
+Offline, the thesis drops labels that are empty in every frame. Live, an empty trajectory
+never arrives, so what is left to catch per frame is a point that is NaN or infinite, a point
+at exactly (0, 0, 0) (how some QTM versions write a gap), a coordinate beyond any capture
+volume, and a second point with the same trajectory id in one frame (a malformed packet).
+Points are flagged INVALID, never removed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from qtm_live.frame import Flag, Frame
+from qtm_live.stages.base import Stage, StageParams, register_stage
+from qtm_live.stitching.history import removed_meta
+
+
+class CleanInvalidParams(StageParams):
+    max_abs_mm: float = Field(default=1.0e5, gt=0, description="|coordinate| beyond this is invalid (100 m)")
+    flag_duplicate_ids: bool = Field(default=True, description="flag the 2nd+ point sharing a trajectory id")
+
+
+@register_stage
+class CleanInvalid(Stage):
+    name = "clean_invalid"
+    Params = CleanInvalidParams
+
+    def reset(self) -> None:
+        pass  # stateless
+
+    def step(self, frame: Frame) -> Frame:
+        p: CleanInvalidParams = self.params  # type: ignore[assignment]
+        pos = frame.positions
+        if len(frame) == 0:
+            return frame
+        finite = np.isfinite(pos).all(axis=1)
+        zero = finite & (pos == 0.0).all(axis=1)
+        far = finite & (np.abs(pos) > p.max_abs_mm).any(axis=1)
+        dup = np.zeros(len(frame), bool)
+        if p.flag_duplicate_ids:
+            ids = frame.ids
+            valid = (ids >= 0) & finite & ~zero & ~far
+            if valid.sum() > 1:
+                idx = np.flatnonzero(valid)
+                _, first = np.unique(ids[idx], return_index=True)
+                if first.size < idx.size:
+                    dup[idx] = True
+                    dup[idx[first]] = False
+        bad = ~finite | zero | far | dup
+        if not bad.any():
+            return frame
+        reasons = np.where(~finite, "nan", np.where(zero, "zero", np.where(far, "out_of_range", "duplicate_id")))
+        flags = frame.flags | np.where(bad, np.uint16(Flag.INVALID), np.uint16(0)).astype(np.uint16)
+        return frame.evolve(
+            flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[bad], reasons[bad].tolist())
+        )

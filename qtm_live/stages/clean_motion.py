@@ -1,0 +1,122 @@
+"""Cleaning, step 5 (thesis 4.3.2.3-4.3.2.4): short-lived points that move abnormally.
+
+Near outliers survive the norm test because they sit close to the body; they betray
+themselves by moving in a way no body part can. Each trajectory keeps running means of its
+speed, acceleration and jerk magnitudes (finite differences of its last four consecutive
+positions); in every frame the trajectories whose mean is beyond mean + `n_sd` SD of the
+frame's trajectories (repeated on the rest, as in 4.3.2.4) and beyond a biomechanical floor
+are abnormal.
+
+The fill-level guard (4.3.2.3): a passive marker's short tracklet can look like noise, so only
+trajectories with a fill level below `fill_level` (thesis: 1 %) may be flagged. Live, fill
+level is measured against a reference window of `fill_window_s` (default 30 s, so 1 % = 30
+frames at 100 Hz): a trajectory older than that is never flagged for motion. A flag is sticky
+for the rest of that trajectory: an outlier does not become a marker by living longer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from qtm_live.frame import Flag, Frame
+from qtm_live.stages.base import Stage, StageParams, register_stage
+from qtm_live.stitching.history import TrajectoryTable, removed_meta
+
+_NAMES = ("velocity", "acceleration", "jerk")
+
+
+class CleanMotionParams(StageParams):
+    n_sd: float = Field(default=3.0, gt=0, description="abnormal beyond mean + n_sd SD (thesis: 3)")
+    max_iter: int = Field(default=3, ge=1, description="repeat on the rest (thesis 4.3.2.4)")
+    fill_level: float = Field(default=0.01, gt=0, le=1, description="only trajectories below this fill may be flagged")
+    fill_window_s: float = Field(default=30.0, gt=0, description="fill level is measured against this window")
+    min_speed_mm_s: float = Field(default=6000.0, ge=0, description="floor: mean speed a body marker never has")
+    min_accel_mm_s2: float = Field(default=1.5e5, ge=0, description="floor: mean |acceleration| (150 m/s^2)")
+    min_jerk_mm_s3: float = Field(default=3.0e7, ge=0, description="floor: mean |jerk|")
+    min_population: int = Field(default=5, ge=3, description="need this many trajectories to judge")
+    forget_after_s: float = Field(default=2.0, gt=0)
+
+
+@register_stage
+class CleanMotion(Stage):
+    name = "clean_motion"
+    Params = CleanMotionParams
+
+    def reset(self) -> None:
+        p: CleanMotionParams = self.params  # type: ignore[assignment]
+        rate = self.context.rate
+        self.table = TrajectoryTable(history=4, evict_after=max(1, int(p.forget_after_s * rate)))
+        self.table.add_column("sums", np.float64, (3,), 0.0)
+        self.table.add_column("counts", np.int64, (3,), 0)
+        self.table.add_column("abnormal", np.bool_, (), False)
+        self.table.add_column("why", np.int8, (), -1)
+        self._fill_frames = max(1, int(round(p.fill_level * p.fill_window_s * rate)))
+        self._floors = np.array([p.min_speed_mm_s, p.min_accel_mm_s2, p.min_jerk_mm_s3])
+        self._last_number: int | None = None
+
+    def step(self, frame: Frame) -> Frame:
+        p: CleanMotionParams = self.params  # type: ignore[assignment]
+        n_now = frame.number
+        if self._last_number is not None and n_now <= self._last_number:
+            self.reset()
+        self._last_number = n_now
+        idx = np.flatnonzero(frame.usable & (frame.ids >= 0))
+        if idx.size == 0:
+            return frame
+        t = self.table
+        rows = t.update(n_now, frame.ids[idx], frame.positions[idx])
+        consec = t.consecutive(rows, n_now)
+        h = t["hist"][rows].astype(np.float64)
+        rate = self.context.rate
+        # Finite differences of the newest consecutive samples (NaN where too few).
+        v = np.linalg.norm(h[:, 0] - h[:, 1], axis=1) * rate
+        a = np.linalg.norm(h[:, 0] - 2 * h[:, 1] + h[:, 2], axis=1) * rate**2
+        j = np.linalg.norm(h[:, 0] - 3 * h[:, 1] + 3 * h[:, 2] - h[:, 3], axis=1) * rate**3
+        inst = np.stack([v, a, j], axis=1)
+        have = consec[:, None] >= np.array([2, 3, 4])[None, :]
+        sums = t["sums"]
+        counts = t["counts"]
+        sums[rows] += np.where(have, inst, 0.0)
+        counts[rows] += have
+        cnt = counts[rows]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            means = np.where(cnt > 0, sums[rows] / np.maximum(cnt, 1), np.nan)
+        eligible = (t["count"][rows] < self._fill_frames) & ~t["abnormal"][rows]
+        if eligible.any():
+            newly, why = self._abnormal(means)
+            newly &= eligible
+            if newly.any():
+                t["abnormal"][rows[newly]] = True
+                t["why"][rows[newly]] = why[newly]
+        bad = t["abnormal"][rows]
+        if not bad.any():
+            return frame
+        flagged = idx[bad]
+        flags = frame.flags.copy()
+        flags[flagged] |= np.uint16(Flag.ABNORMAL_MOTION)
+        reasons = [f"abnormal {_NAMES[w]}" for w in t["why"][rows[bad]].tolist()]
+        return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[flagged], reasons))
+
+    def _abnormal(self, means: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per trajectory: abnormal in any profile (repeated SD test), and which profile."""
+        p: CleanMotionParams = self.params  # type: ignore[assignment]
+        n = means.shape[0]
+        out = np.zeros(n, bool)
+        why = np.full(n, -1, np.int8)
+        for k in range(3):
+            x = means[:, k]
+            valid = np.isfinite(x)
+            flagged = np.zeros(n, bool)
+            for _ in range(p.max_iter):
+                rest = x[valid & ~flagged]
+                if rest.size < p.min_population:
+                    break
+                limit = max(rest.mean() + p.n_sd * rest.std(), self._floors[k])
+                new = valid & ~flagged & (x > limit)
+                if not new.any():
+                    break
+                flagged |= new
+            why[flagged & ~out] = k
+            out |= flagged
+        return out, why

@@ -1,0 +1,88 @@
+"""Cleaning, step 4 (thesis 4.3.2.2, 4.3.2.4): far outliers from the per-frame norm profile.
+
+In each frame the distance of every usable point from a reference is compared with the
+frame's profile: beyond mean + `n_sd` SD (thesis: 3) is abnormal, and the test is repeated on
+what remains until nothing more is found (the thesis's repetitive anomaly detection), at most
+`max_iter` times. The thesis measures norms from the lab origin (`reference: origin`); the
+default here measures them from the body (the median of the long-lived points, which are
+mostly markers), so the test does not weaken as the swimmer travels down the pool. A point is
+flagged only if it is also farther than `min_distance_mm` from the reference, a floor no
+marker of the body reaches (hands in streamline are about 1.3 m from the pelvis).
+Runs after clean_static: extraneous clusters hide far outliers from the SD rule (4.3.2.2).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from qtm_live.frame import Flag, Frame
+from qtm_live.stages.base import Stage, StageParams, register_stage
+from qtm_live.stitching.history import TrajectoryTable, removed_meta
+
+
+class CleanOutliersParams(StageParams):
+    n_sd: float = Field(default=3.0, gt=0, description="abnormal beyond mean + n_sd SD (thesis: 3)")
+    max_iter: int = Field(default=5, ge=1, description="repeat the test on the rest (thesis 4.3.2.4)")
+    min_distance_mm: float = Field(default=1800.0, ge=0, description="never flag a point nearer the reference")
+    reference: Literal["body", "origin"] = Field(default="body", description="norms from the body or the lab origin")
+    min_age_frames: int = Field(default=10, ge=1, description="points this old define the body reference")
+    min_points: int = Field(default=5, ge=3, description="fewer usable points than this: test nothing")
+    forget_after_s: float = Field(default=2.0, gt=0)
+
+
+@register_stage
+class CleanOutliers(Stage):
+    name = "clean_outliers"
+    Params = CleanOutliersParams
+
+    def reset(self) -> None:
+        p: CleanOutliersParams = self.params  # type: ignore[assignment]
+        self.table = TrajectoryTable(history=1, evict_after=max(1, int(p.forget_after_s * self.context.rate)))
+        self._last_number: int | None = None
+
+    def _reference(self, pos: np.ndarray, age: np.ndarray) -> np.ndarray:
+        p: CleanOutliersParams = self.params  # type: ignore[assignment]
+        if p.reference == "origin":
+            return np.zeros(3)
+        old = age >= p.min_age_frames
+        base = pos[old] if old.sum() >= p.min_points else pos
+        return np.median(base, axis=0)
+
+    def step(self, frame: Frame) -> Frame:
+        p: CleanOutliersParams = self.params  # type: ignore[assignment]
+        if self._last_number is not None and frame.number <= self._last_number:
+            self.reset()
+        self._last_number = frame.number
+        idx = np.flatnonzero(frame.usable)
+        if idx.size == 0:
+            return frame
+        pos = frame.positions[idx].astype(np.float64)
+        ids = frame.ids[idx]
+        age = np.zeros(idx.size, np.int64)
+        has_id = ids >= 0
+        if has_id.any():
+            rows = self.table.update(frame.number, ids[has_id], frame.positions[idx[has_id]])
+            age[has_id] = self.table["count"][rows]
+        if idx.size < p.min_points:
+            return frame
+        d = np.sqrt(((pos - self._reference(pos, age)) ** 2).sum(1))
+        out = np.zeros(idx.size, bool)
+        for _ in range(p.max_iter):
+            rest = d[~out]
+            if rest.size < p.min_points:
+                break
+            limit = rest.mean() + p.n_sd * rest.std()
+            new = ~out & (d > limit) & (d > p.min_distance_mm)
+            if not new.any():
+                break
+            out |= new
+        if not out.any():
+            return frame
+        flagged = idx[out]
+        flags = frame.flags.copy()
+        flags[flagged] |= np.uint16(Flag.FAR_OUTLIER)
+        reasons = [f"{v / 1000:.2f} m from the {p.reference}" for v in d[out].tolist()]
+        return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[flagged], reasons))

@@ -1,0 +1,70 @@
+"""Cleaning, step 2 (thesis 4.3.1.3): two points closer than the smallest marker are one.
+
+Any two usable points closer than `min_distance_mm` (6 mm; the smallest Qualisys marker is
+6.5 mm) cannot both be markers. The better one is kept: the longer tracklet (more frames
+seen under its trajectory id), then the lower residual; the other is flagged OVERLAP.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from qtm_live.frame import Flag, Frame
+from qtm_live.stages.base import Stage, StageParams, register_stage
+from qtm_live.stitching.history import TrajectoryTable, removed_meta
+
+
+class CleanOverlapParams(StageParams):
+    min_distance_mm: float = Field(default=6.0, gt=0, description="closer than this = the same point")
+    forget_after_s: float = Field(default=2.0, gt=0, description="drop a trajectory's age after this long unseen")
+
+
+@register_stage
+class CleanOverlap(Stage):
+    name = "clean_overlap"
+    Params = CleanOverlapParams
+
+    def reset(self) -> None:
+        p: CleanOverlapParams = self.params  # type: ignore[assignment]
+        self.table = TrajectoryTable(history=1, evict_after=max(1, int(p.forget_after_s * self.context.rate)))
+        self._last_number: int | None = None
+
+    def step(self, frame: Frame) -> Frame:
+        if self._last_number is not None and frame.number <= self._last_number:
+            self.reset()  # a new stream: numbers went backwards
+        self._last_number = frame.number
+        usable = np.flatnonzero(frame.usable)
+        ids = frame.ids[usable]
+        has_id = ids >= 0
+        age = np.zeros(usable.size, np.int64)
+        if has_id.any():
+            rows = self.table.update(frame.number, ids[has_id], frame.positions[usable[has_id]])
+            age[has_id] = self.table["count"][rows]
+        if usable.size < 2:
+            return frame
+        pos = frame.positions[usable].astype(np.float64)
+        d2 = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(-1)
+        close = d2 < self.params.min_distance_mm**2  # type: ignore[attr-defined]
+        np.fill_diagonal(close, False)
+        involved = np.flatnonzero(close.any(axis=1))
+        if involved.size == 0:
+            return frame
+        res = frame.residuals[usable].astype(np.float64)
+        res = np.where(res >= 0, res, np.inf)
+        # Best first: longest tracklet, then lowest residual, then lowest index (deterministic).
+        order = involved[np.lexsort((involved, res[involved], -age[involved]))]
+        kept = np.zeros(usable.size, bool)
+        drop = []
+        for i in order:  # only the few points in close pairs
+            if (close[i] & kept).any():
+                drop.append(i)
+            else:
+                kept[i] = True
+        if not drop:
+            return frame
+        drop_idx = usable[np.asarray(drop)]
+        flags = frame.flags.copy()
+        flags[drop_idx] |= np.uint16(Flag.OVERLAP)
+        reasons = ["closer than %.1f mm to a better point" % self.params.min_distance_mm] * len(drop)  # type: ignore[attr-defined]
+        return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[drop_idx], reasons))

@@ -1,0 +1,121 @@
+"""Per-trajectory state kept in parallel numpy arrays, looked up by trajectory id.
+
+Cleaning stages, the tracker and the stitcher all need a little memory per trajectory id
+(when it was first and last seen, how many frames it has, its last few positions). A dict of
+small objects per id would put Python work on every point of every frame; instead the table
+holds one row per id in sorted arrays and maps a frame's ids to rows with `np.searchsorted`.
+Rows of ids not seen for `evict_after` frames are dropped, so memory is bounded by the
+number of trajectories alive in a recent window, not by the stream's length.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+_NO_FRAME = np.iinfo(np.int64).min // 2
+
+
+class TrajectoryTable:
+    """Rows of per-trajectory state, sorted by id.
+
+    Columns always present: `ids`, `first` (frame number first seen), `last` (last seen),
+    `count` (frames present), `hist` (K, 3) last K positions (index 0 = newest) and
+    `hist_frame` (K,) their frame numbers. Stages add their own columns with `add_column`.
+    """
+
+    def __init__(self, history: int = 4, evict_after: int = 200, evict_every: int = 25):
+        self.history = int(history)
+        self.evict_after = int(evict_after)
+        self.evict_every = max(1, int(evict_every))
+        self._specs: dict[str, tuple[Any, tuple[int, ...], Any]] = {}
+        self.cols: dict[str, np.ndarray] = {}
+        self._frames_since_evict = 0
+        self.add_column("ids", np.int64, (), 0)
+        self.add_column("first", np.int64, (), 0)
+        self.add_column("last", np.int64, (), 0)
+        self.add_column("count", np.int64, (), 0)
+        self.add_column("hist", np.float32, (self.history, 3), np.nan)
+        self.add_column("hist_frame", np.int64, (self.history,), _NO_FRAME)
+
+    # -- columns ---------------------------------------------------------------------
+    def add_column(self, name: str, dtype: Any, tail: tuple[int, ...], fill: Any) -> None:
+        self._specs[name] = (dtype, tail, fill)
+        self.cols[name] = np.full((0, *tail), fill, dtype=dtype)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.cols[name]
+
+    def __len__(self) -> int:
+        return int(self.cols["ids"].shape[0])
+
+    # -- lookup ----------------------------------------------------------------------
+    def rows_of(self, ids: np.ndarray) -> np.ndarray:
+        """Row of each id, -1 where the id is unknown."""
+        known = self.cols["ids"]
+        if known.size == 0 or ids.size == 0:
+            return np.full(ids.shape, -1, np.int64)
+        pos = np.searchsorted(known, ids)
+        pos_c = np.minimum(pos, known.size - 1)
+        return np.where(known[pos_c] == ids, pos_c, -1)
+
+    def _insert(self, new_ids: np.ndarray, frame_number: int) -> None:
+        n_new = new_ids.size
+        for name, (dtype, tail, fill) in self._specs.items():
+            add = np.full((n_new, *tail), fill, dtype=dtype)
+            self.cols[name] = np.concatenate([self.cols[name], add])
+        m = len(self)
+        self.cols["ids"][m - n_new :] = new_ids
+        self.cols["first"][m - n_new :] = frame_number
+        order = np.argsort(self.cols["ids"], kind="stable")
+        for name in self._specs:
+            self.cols[name] = self.cols[name][order]
+
+    def evict(self, frame_number: int) -> np.ndarray:
+        """Drop rows not seen for `evict_after` frames; returns the evicted ids."""
+        keep = self.cols["last"] >= frame_number - self.evict_after
+        gone = self.cols["ids"][~keep]
+        if gone.size:
+            for name in self._specs:
+                self.cols[name] = self.cols[name][keep]
+        return gone
+
+    def update(self, frame_number: int, ids: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """Record that `ids` (unique, >= 0) were seen at `positions` in this frame; returns
+        their rows. Evicts stale rows every few frames first."""
+        self._frames_since_evict += 1
+        if self._frames_since_evict >= self.evict_every:
+            self._frames_since_evict = 0
+            self.evict(frame_number)
+        rows = self.rows_of(ids)
+        if (rows < 0).any():
+            self._insert(np.unique(ids[rows < 0]), frame_number)
+            rows = self.rows_of(ids)
+        c = self.cols
+        hist, hf = c["hist"], c["hist_frame"]
+        if self.history > 1:
+            hist[rows, 1:] = hist[rows, :-1]
+            hf[rows, 1:] = hf[rows, :-1]
+        hist[rows, 0] = positions
+        hf[rows, 0] = frame_number
+        c["last"][rows] = frame_number
+        c["count"][rows] += 1
+        return rows
+
+    def consecutive(self, rows: np.ndarray, frame_number: int) -> np.ndarray:
+        """How many of the newest history samples of each row are on consecutive frames
+        ending at `frame_number` (0..K)."""
+        hf = self.cols["hist_frame"][rows]
+        want = frame_number - np.arange(self.history)
+        ok = hf == want
+        # Count leading Trues per row.
+        return np.where(ok.all(axis=1), self.history, np.argmin(ok, axis=1))
+
+
+def removed_meta(frame_meta: Any, stage: str, ids: np.ndarray, reasons: list[str] | np.ndarray) -> dict:
+    """The `meta_update` that adds this stage's removal report to `meta["removed"]`
+    (stage name -> list of (trajectory id, reason)), keeping other stages' entries."""
+    removed = dict(frame_meta.get("removed", {}))
+    removed[stage] = list(zip(np.asarray(ids).tolist(), list(reasons)))
+    return {"removed": removed}

@@ -1,0 +1,188 @@
+"""Where should a lost marker be now? Two predictors, each giving a position and a spread.
+
+- `MotionPredictor`: from the marker's own last motion, damped constant velocity
+  (p + v * tau * (1 - exp(-dt / tau))): a limb does not keep going in a straight line, so the
+  extrapolation levels off while the spread grows with the gap.
+- `SegmentPredictor`: from the marker's neighbours on the same rigid segment (once labels
+  exist): the transform that carries the neighbours from where they were at the loss to where
+  they are now (translation with one neighbour, the minimal rotation aligning them with two,
+  Kabsch with three or more) carries the lost marker too. Much tighter over long gaps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qtm_live.stitching.types import Loss
+
+
+class MotionPredictor:
+    def __init__(self, rate: float, tau_s: float = 0.15, sigma0_mm: float = 8.0,
+                 sigma_speed_mm_s: float = 400.0, sigma_accel_mm_s2: float = 4000.0, max_sigma_mm: float = 400.0):
+        self.rate = rate
+        self.tau_frames = tau_s * rate
+        self.sigma0 = sigma0_mm
+        self.s_v = sigma_speed_mm_s
+        self.s_a = sigma_accel_mm_s2
+        self.max_sigma = max_sigma_mm
+
+    def predict(self, losses: list[Loss], frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """(k, 3) predicted positions and (k,) spreads (mm) of the losses at `frame`."""
+        if not losses:
+            return np.zeros((0, 3)), np.zeros(0)
+        p = np.stack([ls.position for ls in losses])
+        v = np.stack([ls.velocity for ls in losses])
+        dt = np.array([frame - ls.frame for ls in losses], np.float64)
+        reach = self.tau_frames * (1.0 - np.exp(-dt / self.tau_frames))
+        pred = p + v * reach[:, None]
+        t = dt / self.rate
+        sigma = np.minimum(self.sigma0 + self.s_v * t + 0.5 * self.s_a * t * t, self.max_sigma)
+        return pred, sigma
+
+
+def rigid_transform(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation R and translation t with dst ~ R @ src + t, from 1, 2 or >= 3 point pairs."""
+    cs, cd = src.mean(0), dst.mean(0)
+    if len(src) == 1:
+        return np.eye(3), cd - cs
+    a, b = src - cs, dst - cd
+    if len(src) == 2:
+        u, w = a[1] - a[0], b[1] - b[0]
+        nu, nw = np.linalg.norm(u), np.linalg.norm(w)
+        if nu < 1e-9 or nw < 1e-9:
+            return np.eye(3), cd - cs
+        u, w = u / nu, w / nw
+        axis = np.cross(u, w)
+        s, c = np.linalg.norm(axis), float(np.dot(u, w))
+        if s < 1e-9:
+            r = np.eye(3) if c > 0 else -np.eye(3)
+        else:
+            k = axis / s
+            kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            r = np.eye(3) + s * kx + (1 - c) * kx @ kx
+        return r, cd - r @ cs
+    h = a.T @ b
+    u_, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u_.T))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u_.T
+    return r, cd - r @ cs
+
+
+class SegmentPredictor:
+    """Predicts a lost marker from its segment neighbours visible now and at the loss."""
+
+    def __init__(self, rate: float, sigma_rigid_mm: float = 15.0, sigma_soft_mm: float = 35.0,
+                 sigma_growth_mm_s: float = 40.0):
+        self.rate = rate
+        self.sigma_rigid = sigma_rigid_mm
+        self.sigma_soft = sigma_soft_mm
+        self.growth = sigma_growth_mm_s
+
+    def predict_one(self, loss: Loss, frame: int, labels_now: np.ndarray, pos_now: np.ndarray
+                    ) -> tuple[np.ndarray, float] | None:
+        """Prediction and spread, or None when no neighbour of the loss is visible now."""
+        if loss.neighbour_labels.size == 0 or labels_now.size == 0:
+            return None
+        match = np.flatnonzero(np.isin(loss.neighbour_labels, labels_now))
+        if match.size == 0:
+            return None
+        src = loss.neighbour_positions[match]
+        order = np.argsort(labels_now, kind="stable")
+        at = order[np.searchsorted(labels_now[order], loss.neighbour_labels[match])]
+        dst = pos_now[at]
+        r, t = rigid_transform(src, dst)
+        pred = r @ loss.position + t
+        base = self.sigma_rigid if loss.rigid else self.sigma_soft
+        # One neighbour gives translation only: the segment's rotation is unknown.
+        if match.size == 1:
+            base *= 2.5
+        sigma = base + self.growth * (frame - loss.frame) / self.rate
+        return pred, float(sigma)
+
+
+class NeighbourPredictor:
+    """Predicts a lost marker from the tracks that moved rigidly with it (no labels needed).
+
+    At the loss: among tracks seen with the marker in the recent window, the (up to)
+    `max_neighbours` whose distance to it varied least are its neighbours; how well they would
+    have predicted the marker inside the window (carrying the marker from the loss frame to
+    earlier frames with their rigid transform) is the prediction's own error, `val_error`.
+    At a birth: the neighbours visible now carry the marker's last position to now.
+    """
+
+    def __init__(self, rate: float, max_neighbours: int = 3, min_common: int = 10, max_distance_sd_mm: float = 20.0,
+                 sigma_min_mm: float = 6.0, error_gain: float = 1.5, growth_mm_s: float = 30.0, n_check: int = 6):
+        self.rate = rate
+        self.max_neighbours = max_neighbours
+        self.min_common = min_common
+        self.max_sd = max_distance_sd_mm
+        self.sigma_min = sigma_min_mm
+        self.gain = error_gain
+        self.growth = growth_mm_s
+        self.n_check = n_check
+
+    def choose(self, slot: int, last_frame: int, frames: np.ndarray, ring: np.ndarray, slot_track: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, float]:
+        """(neighbour track ids, their positions at the loss, validation error mm)."""
+        none = (np.zeros(0, np.int64), np.zeros((0, 3)), np.inf)
+        at = np.flatnonzero(frames == last_frame)
+        if at.size == 0:
+            return none
+        t0 = int(at[0])
+        own = ring[:, slot]  # (W, 3)
+        rel = ring - own[:, None, :]
+        dist = np.sqrt((rel**2).sum(-1))  # (W, S), NaN where either is missing
+        ok = np.isfinite(dist)
+        ok[:, slot] = False
+        common = ok.sum(0)
+        cand = np.flatnonzero((common >= self.min_common) & ok[t0] & (slot_track >= 0))
+        if cand.size == 0:
+            return none
+        d = np.where(ok[:, cand], dist[:, cand], np.nan)
+        sd = np.nanstd(d, axis=0)
+        keep = sd <= self.max_sd
+        cand, sd = cand[keep], sd[keep]
+        if cand.size == 0:
+            return none
+        ranked = cand[np.argsort(sd, kind="stable")[: self.max_neighbours]]
+        # Validation: carry the marker from t0 to earlier frames where all are present, with
+        # the best 1, 2, ... neighbours; keep the model that predicted best (three nearly
+        # collinear neighbours, say, give a wild rotation, one gives translation only).
+        best = none
+        for k in range(1, ranked.size + 1):
+            nb = ranked[:k]
+            src = ring[t0, nb]
+            both = np.flatnonzero(np.isfinite(own[:, 0]) & np.isfinite(ring[:, nb, 0]).all(1))
+            both = both[both != t0]
+            if both.size == 0:
+                break
+            pick = both[np.linspace(0, both.size - 1, min(self.n_check, both.size)).astype(int)]
+            if k == 1:
+                pred = own[t0][None, :] + (ring[pick, nb[0]] - src[0][None, :])
+                errs = np.linalg.norm(pred - own[pick], axis=1)
+            else:
+                errs = []
+                for w in pick.tolist():
+                    r, t = rigid_transform(src, ring[w, nb])
+                    errs.append(np.linalg.norm(r @ own[t0] + t - own[w]))
+            err = float(np.sqrt(np.mean(np.square(errs))))
+            if err < best[2]:
+                best = (slot_track[nb].copy(), src.copy(), err)
+        return best
+
+    def predict_one(self, position: np.ndarray, nb_tracks: np.ndarray, nb_positions: np.ndarray, val_error: float,
+                    dt_frames: int, tracks_now: np.ndarray, pos_now: np.ndarray) -> tuple[np.ndarray, float] | None:
+        if nb_tracks.size == 0 or tracks_now.size == 0:
+            return None
+        order = np.argsort(tracks_now, kind="stable")
+        loc = np.searchsorted(tracks_now[order], nb_tracks)
+        loc = np.minimum(loc, tracks_now.size - 1)
+        hit = tracks_now[order][loc] == nb_tracks
+        if not hit.any():
+            return None
+        r, t = rigid_transform(nb_positions[hit], pos_now[order[loc[hit]]])
+        sigma = self.sigma_min + self.gain * val_error
+        if hit.sum() < nb_tracks.size:
+            sigma *= 2.0  # fewer neighbours than validated with
+        sigma += self.growth * dt_frames / self.rate
+        return r @ position + t, float(sigma)
