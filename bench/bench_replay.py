@@ -120,6 +120,44 @@ def paced(path: Path, rate: float, n_frames: int, components: str) -> None:
     print(f"  load average during the run: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
+def pacing_only(rate: float, n_frames: int) -> None:
+    """The player alone in this process (no sockets, no client): the pacing clock's own jitter."""
+    from replay.player import Player
+    from replay.take import ReplayTake
+
+    class Sink:
+        def __init__(self) -> None:
+            self.t: list[int] = []
+            self.done = asyncio.Event()
+
+        async def deliver(self, played) -> None:
+            self.t.append(time.monotonic_ns())
+
+        def playback_started(self, event) -> None:
+            pass
+
+        def playback_stopped(self, event) -> None:
+            self.done.set()
+
+    async def go() -> np.ndarray:
+        sink = Sink()
+        player = Player(ReplayTake.from_recording(make_take(n_frames, rate)), sink, speed=1.0)
+        task = asyncio.create_task(player.run())
+        player.start()
+        await sink.done.wait()
+        task.cancel()
+        return np.array(sink.t, np.int64)
+
+    t = asyncio.run(go())
+    jitter = np.abs(np.diff(t) / 1e6 - 1e3 / rate)
+    late = (t - t[0]) / 1e6 - np.arange(len(t)) * 1e3 / rate
+    print(
+        f"pacing only (player in-process, {len(t)} frames): jitter median "
+        f"{np.median(jitter):.3f} ms, p99 {np.percentile(jitter, 99):.3f} ms; wake-up lateness "
+        f"median {np.median(late):.3f} ms, p99 {np.percentile(late, 99):.3f} ms"
+    )
+
+
 def throughput(path: Path, n_frames: int, components: str) -> None:
     srv = Replay(path, "max")
     try:
@@ -146,6 +184,7 @@ def main() -> None:
         path = Path(tmp) / "paced.c3d"
         write_c3d(path, make_take(n, args.rate))
         paced(path, args.rate, n, args.components)
+        pacing_only(args.rate, min(n, 2000))
         fast = Path(tmp) / "fast.c3d"
         write_c3d(fast, make_take(args.max_frames, args.rate))
         throughput(fast, args.max_frames, args.components)
