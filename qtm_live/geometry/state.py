@@ -71,7 +71,7 @@ class Labelling:
                 int(frames.size), int(np.count_nonzero(self.owner[:, m] == old)),
             )
             self.log.add("overlap", step, self.labels[m], fr[0], fr[-1], (t, int(old)),
-                         f"{fr.size} frames; kept tracklet {out.winner} ({out.detail})"
+                         f"{fr.size} frames; kept {self.take.labels[out.winner]} ({out.detail})"
                          + ("; dropped the other entirely" if out.drop_loser else ""))
             self.owner[fr, m] = out.winner
             if out.drop_loser:

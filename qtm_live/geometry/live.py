@@ -1,0 +1,148 @@
+"""The chain of section 4.3.3 on one frame: the causal core of the `label_geometry` stage.
+
+Offline the chain compares whole-take means; live only the current frame is known, so each step
+compares the frame's own distances with the reference's per-frame spread (a calibration trial's,
+or the synthetic swimmer's), and the stage smooths decisions over time by votes per identity.
+Targets and references follow the offline steps (thesis tables 4-3 to 4-11), with the pelvis
+plane's side to tell a point from its mirror image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qtm_live.geometry.reference import Reference
+from qtm_live.geometry.tolerances import ToleranceParams
+
+# (targets, {target: [(reference, rigid)]}) in chain order; pairs are solved jointly.
+LIVE_CHAIN: list[tuple[tuple[str, ...], dict[str, list[tuple[str, bool]]]]] = [
+    (("LSHO", "RSHO"), {"LSHO": [("SPINE", False), ("LWAIST", False), ("RWAIST", False)],
+                        "RSHO": [("SPINE", False), ("RWAIST", False), ("LWAIST", False)]}),
+    (("CHST",), {"CHST": [("LSHO", False), ("RSHO", False), ("SPINE", False)]}),
+    (("STOM",), {"STOM": [("SPINE", False), ("CHST", False), ("LWAIST", False), ("RWAIST", False)]}),
+    (("LHIP", "RHIP"), {"LHIP": [("SPINE", False), ("LWAIST", False), ("RWAIST", False)],
+                        "RHIP": [("SPINE", False), ("RWAIST", False), ("LWAIST", False)]}),
+    (("LKNEE", "RKNEE"), {"LKNEE": [("LHIP", True), ("LWAIST", False)], "RKNEE": [("RHIP", True), ("RWAIST", False)]}),
+    (("LCALF", "RCALF"), {"LCALF": [("LKNEE", True), ("LHIP", False)], "RCALF": [("RKNEE", True), ("RHIP", False)]}),
+    (("LANKLE", "RANKLE"), {"LANKLE": [("LCALF", True), ("LKNEE", True)], "RANKLE": [("RCALF", True), ("RKNEE", True)]}),
+    (("LHEAD", "RHEAD"), {"LHEAD": [("LSHO", False), ("RSHO", False)], "RHEAD": [("RSHO", False), ("LSHO", False)]}),
+    (("LELBOW", "RELBOW"), {"LELBOW": [("LSHO", True), ("RSHO", False)], "RELBOW": [("RSHO", True), ("LSHO", False)]}),
+    (("LHAND", "RHAND"), {"LHAND": [("LELBOW", True), ("LSHO", False)], "RHAND": [("RELBOW", True), ("RSHO", False)]}),
+]
+PELVIS = ("SPINE", "LWAIST", "RWAIST")
+
+
+@dataclass
+class LiveCheck:
+    ref: int
+    expected: float
+    tol: float
+
+
+@dataclass
+class LiveTarget:
+    marker: int
+    checks: list[LiveCheck]
+    plane_expected: float  # signed distance from the pelvis plane in the reference
+    plane_tol: float
+
+
+class FrameChain:
+    """Per-frame chain built once from the reference (all tolerances fixed at construction)."""
+
+    def __init__(self, ref: Reference, params: ToleranceParams | None = None):
+        p = params or ToleranceParams()
+        ms = ref.markerset
+        ix = ms.index
+        self.n_markers = ms.n_markers
+        self.pelvis = [ix[n] for n in PELVIS]
+        self.steps: list[list[LiveTarget]] = []
+        varied = ref.has_variation
+        pos = ref.positions
+        sp, lw, rw = (pos[:, ix[n]] for n in PELVIS)
+        normal = np.cross(lw - sp, rw - sp)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normal = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+        for targets, refs in LIVE_CHAIN:
+            step = []
+            for t in targets:
+                checks = []
+                for r, rigid in refs[t]:
+                    mean, std = ref.distance(ix[t], ix[r])
+                    # Per-frame values: the reference's per-frame spread is the right scale.
+                    tol = (p.k_std * std + p.distance_base_mm) if varied else (40.0 if rigid else 0.25 * mean + 40.0)
+                    checks.append(LiveCheck(ix[r], mean, max(tol, p.distance_floor_mm)))
+                sd = np.sum((pos[:, ix[t]] - sp) * normal, axis=-1)
+                sd = sd[~np.isnan(sd)] * ref.scale
+                mean = float(np.mean(sd)) if sd.size else 0.0
+                std = float(np.std(sd)) if sd.size else 0.0
+                step.append(LiveTarget(ix[t], checks, mean, p.k_std * std + p.distance_base_mm + (0.0 if varied else abs(mean) * 0.5)))
+            self.steps.append(step)
+
+    def label(self, positions: np.ndarray, usable: np.ndarray, pelvis_points: list[int]) -> np.ndarray:
+        """Labels (n,) int16 for one frame given the pelvis point indices (-1 absent); without
+        the whole pelvis nothing else can be placed."""
+        n = positions.shape[0]
+        out = np.full(n, -1, dtype=np.int16)
+        known = np.full((self.n_markers, 3), np.nan)
+        free = usable.copy()
+        for m, p in zip(self.pelvis, pelvis_points):
+            if p >= 0:
+                out[p] = m
+                known[m] = positions[p]
+                free[p] = False
+        if any(p < 0 for p in pelvis_points):
+            return out
+        sp, lw, rw = known[self.pelvis[0]], known[self.pelvis[1]], known[self.pelvis[2]]
+        normal = np.cross(lw - sp, rw - sp)
+        normal = normal / (np.linalg.norm(normal) or 1.0)
+        plane = (positions - sp) @ normal
+        for step in self.steps:
+            cand = np.flatnonzero(free)
+            if cand.size == 0:
+                break
+            costs = np.full((len(step), cand.size), np.inf)
+            for i, t in enumerate(step):
+                c = np.abs(plane[cand] - t.plane_expected) / t.plane_tol
+                ok = 0
+                for chk in t.checks:
+                    if np.isnan(known[chk.ref, 0]):
+                        continue
+                    d = np.linalg.norm(positions[cand] - known[chk.ref], axis=1)
+                    c = np.maximum(c, np.abs(d - chk.expected) / chk.tol)
+                    ok += 1
+                if ok >= min(2, len(t.checks)):
+                    costs[i] = c
+            self._assign(step, cand, costs, out, known, free, positions)
+        return out
+
+    @staticmethod
+    def _assign(step, cand, costs, out, known, free, positions) -> None:
+        if len(step) == 1:
+            j = int(np.argmin(costs[0]))
+            if costs[0, j] < 1.0:
+                out[cand[j]] = step[0].marker
+                known[step[0].marker] = positions[cand[j]]
+                free[cand[j]] = False
+            return
+        # Two mirror targets: the best pair of distinct candidates (or the best single one).
+        best, pick = np.inf, None
+        a_ok = np.flatnonzero(costs[0] < 1.0)
+        b_ok = np.flatnonzero(costs[1] < 1.0)
+        for ja in a_ok:
+            for jb in b_ok:
+                if ja != jb and costs[0, ja] + costs[1, jb] < best:
+                    best, pick = costs[0, ja] + costs[1, jb], (ja, jb)
+        if pick is None:
+            singles = [(costs[i, j], i, j) for i, oks in ((0, a_ok), (1, b_ok)) for j in oks]
+            if not singles:
+                return
+            _, i, j = min(singles)
+            pick = (j, -1) if i == 0 else (-1, j)
+        for i, j in enumerate(pick):
+            if j >= 0:
+                out[cand[j]] = step[i].marker
+                known[step[i].marker] = positions[cand[j]]
+                free[cand[j]] = False

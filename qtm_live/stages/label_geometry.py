@@ -1,0 +1,126 @@
+"""Live cross-check: the geometry labeller of thesis chapter 4 beside the LSTM labeller.
+
+It never changes `frame.labels` (the LSTM stage's, with the pelvis stage's pins). It writes its
+own labels to `meta["geometry_labels"]` ((n,) int16, -1 unlabelled) and the per-frame
+disagreement to `meta["disagreement"]` = {"count", "fraction", "usable"}: usable points where the
+two labellers differ (one labels and the other does not, or they give different labels), and
+their share of the usable points, so the runtime's stats can publish a disagreement rate.
+
+Each frame runs the chain of section 4.3.3 on the frame's own distances (qtm_live.geometry.live)
+from the pelvis the pelvis stage found (`meta["pelvis"]["points"]`); the answers are smoothed
+by decaying votes per identity (stitched track id, else trajectory id), so one odd frame does
+not flip a label. Identities unseen for `forget_s` are dropped (bounded memory). The reference is
+the context's calibration trial, else the synthetic swimmer's range of motion (or the T-pose).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from qtm_live.frame import Frame
+from qtm_live.geometry.live import FrameChain
+from qtm_live.geometry.reference import Reference
+from qtm_live.stages.base import Stage, StageParams, register_stage
+
+
+class GeometryLabelParams(StageParams):
+    reference: Literal["synthetic", "tpose"] = "synthetic"  # when the context has no calibration
+    vote_half_life_s: float = Field(1.0, gt=0)
+    min_votes: float = Field(2.0, ge=0)  # below this an identity's label is this frame's answer
+    forget_s: float = Field(5.0, gt=0)
+    scale_frames: int = Field(50, ge=1)  # pelvis frames used to size the subject (no calibration)
+
+
+@register_stage
+class GeometryLabelStage(Stage):
+    name = "label_geometry"
+    Params = GeometryLabelParams
+    delay_frames = 0
+
+    def reset(self) -> None:
+        p: GeometryLabelParams = self.params  # type: ignore[assignment]
+        ms = self.context.markerset
+        self.n_markers = ms.n_markers
+        rate = float(self.context.rate)
+        if self.context.calibration is not None:
+            self.ref = Reference.from_calibration(ms, self.context.calibration)
+            self._sized = True
+        elif p.reference == "synthetic":
+            from qtm_live.geometry.calibration import synthetic_calibration
+
+            self.ref = Reference.from_calibration(ms, synthetic_calibration(ms, ms.reference_height_mm, rate), "synthetic swimmer")
+            self._sized = False
+        else:
+            self.ref = Reference.from_markerset(ms)
+            self._sized = False
+        self.chain = FrameChain(self.ref)
+        self._decay = 0.5 ** (1.0 / (p.vote_half_life_s * rate))
+        self._forget = max(1, int(round(p.forget_s * rate)))
+        self._votes: dict[int, np.ndarray] = {}
+        self._seen: dict[int, int] = {}
+        self._perimeters: list[float] = []
+        self._t = 0
+
+    def _size_subject(self, pos: np.ndarray, pts: list[int]) -> None:
+        """Scale the reference once, from the first pelvis frames (the trial is one stature)."""
+        a, b, c = (pos[i] for i in pts)
+        self._perimeters.append(float(np.linalg.norm(a - b) + np.linalg.norm(a - c) + np.linalg.norm(b - c)))
+        if len(self._perimeters) >= self.params.scale_frames:  # type: ignore[attr-defined]
+            k = float(np.clip(np.median(self._perimeters) / self.ref.pelvis_size(), 0.6, 1.4))
+            self.ref.scale = k
+            self.chain = FrameChain(self.ref)
+            self._sized = True
+            self._perimeters = []
+
+    def step(self, frame: Frame) -> Frame:
+        p: GeometryLabelParams = self.params  # type: ignore[assignment]
+        self._t += 1
+        usable = frame.flags == 0
+        pel = frame.meta.get("pelvis") or {}
+        pts = [int(i) for i in pel.get("points", [-1, -1, -1])]
+        if len(pts) != 3 or any(i >= frame.n for i in pts):
+            pts = [-1, -1, -1]
+        if not self._sized and all(i >= 0 for i in pts):
+            self._size_subject(frame.positions.astype(np.float64), pts)
+        now = self.chain.label(frame.positions.astype(np.float64), usable, pts)
+        keys = np.where(frame.track_ids >= 0, 2 * frame.track_ids, 2 * frame.ids + 1)
+        out = np.full(frame.n, -1, dtype=np.int16)
+        strength = np.zeros(frame.n)
+        for i in np.flatnonzero(usable):
+            k = int(keys[i])
+            v = self._votes.get(k)
+            if v is None:
+                v = np.zeros(self.n_markers)
+            else:
+                v = v * self._decay ** (self._t - self._seen[k])
+            if now[i] >= 0:
+                v[now[i]] += 1.0
+            self._votes[k] = v
+            self._seen[k] = self._t
+            best = int(np.argmax(v))
+            if v[best] >= p.min_votes:
+                out[i], strength[i] = best, v[best]
+            elif now[i] >= 0:
+                out[i], strength[i] = now[i], 1.0
+        # One point per marker per frame: the identity with the stronger record keeps it.
+        for m in np.unique(out[out >= 0]):
+            idx = np.flatnonzero(out == m)
+            if idx.size > 1:
+                keep = idx[int(np.argmax(strength[idx]))]
+                out[idx[idx != keep]] = -1
+        if self._t % 64 == 0:
+            stale = [k for k, t in self._seen.items() if self._t - t > self._forget]
+            for k in stale:
+                del self._votes[k], self._seen[k]
+        lstm = frame.labels
+        differ = usable & (lstm != out) & ((lstm >= 0) | (out >= 0))
+        n_usable = int(np.count_nonzero(usable))
+        count = int(np.count_nonzero(differ))
+        out.flags.writeable = False
+        return frame.evolve(meta_update={
+            "geometry_labels": out,
+            "disagreement": {"count": count, "fraction": (count / n_usable) if n_usable else 0.0, "usable": n_usable},
+        })
