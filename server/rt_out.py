@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
+from typing import Self
 
 import numpy as np
 
@@ -170,7 +171,7 @@ class LabelledRtServer:
             await self._sink.aclose()
         await self.replay.close()
 
-    async def __aenter__(self) -> LabelledRtServer:
+    async def __aenter__(self) -> Self:
         await self.start()
         return self
 
