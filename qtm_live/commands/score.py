@@ -199,35 +199,91 @@ def read_predictions(path: str | Path) -> Predictions:
     """Read a predictions CSV (frame,point,label,confidence); duplicates are an error."""
     path = Path(path)
     cols = ("frame", "point", "label", "confidence")
-    fh, reader, header = _open_csv(path, cols)
-    frames, points, labels, conf, lines = [], [], [], [], []
-    seen: dict[tuple[int, int], int] = {}
-    for line, (f, p, lab, c) in _rows(path, fh, reader, header, cols):
-        fi, pi = _index(path, line, "frame", f), _index(path, line, "point", p)
-        if (fi, pi) in seen:
-            raise InputFileError(
-                f"{path} line {line}: frame {fi} point {pi} already given on line {seen[(fi, pi)]}"
-            )
-        seen[(fi, pi)] = line
-        try:
-            cv = float(c) if c else 0.0
-        except ValueError:
-            raise InputFileError(
-                f"{path} line {line}: field 'confidence': not a number: {c!r}"
-            ) from None
-        frames.append(fi)
-        points.append(pi)
-        labels.append(lab)
-        conf.append(cv)
-        lines.append(line)
+    lines, (f, p, labels, c) = _columns(path, cols)
+    frame = _index_column(path, lines, "frame", f)
+    point = _index_column(path, lines, "point", p)
+    _no_duplicates(path, lines, frame, point)
     return Predictions(
         path=path,
-        frame=np.array(frames, np.int64),
-        point=np.array(points, np.int64),
+        frame=frame,
+        point=point,
         labels=labels,
-        confidence=np.array(conf, np.float32),
-        line=np.array(lines, np.int64),
+        confidence=_float_column(path, lines, "confidence", c),
+        line=lines,
     )
+
+
+def _columns(path: Path, cols: tuple[str, ...]) -> tuple[np.ndarray, list[list[str]]]:
+    """Line numbers and the named columns (stripped) of every non-blank row.
+
+    The hot loop of scoring a long take (millions of rows): kept to the csv module's own
+    iteration, with conversions done column-wise afterwards.
+    """
+    fh, reader, header = _open_csv(path, cols)
+    idx = [header.index(c) for c in cols]
+    width = max(idx) + 1
+    lines: list[int] = []
+    rows: list[list[str]] = []
+    try:
+        with fh:
+            for row in reader:
+                if len(row) < width:
+                    if not row or not "".join(row).strip():
+                        continue  # blank line
+                    raise InputFileError(
+                        f"{path} line {reader.line_num}: {len(row)} fields, expected at least {width}"
+                    )
+                lines.append(reader.line_num)
+                rows.append(row)
+    except csv.Error as exc:
+        raise InputFileError(f"{path} line {reader.line_num}: not a readable CSV ({exc})") from None
+    except UnicodeDecodeError:
+        raise InputFileError(f"{path} line {reader.line_num + 1}: not UTF-8 text") from None
+    columns = [[r[i].strip() for r in rows] for i in idx]
+    return np.array(lines, np.int64), columns
+
+
+def _index_column(path: Path, lines: np.ndarray, field: str, col: list[str]) -> np.ndarray:
+    """A column of indices >= 0; the first bad one is reported with its line."""
+    try:
+        out = np.fromiter(map(int, col), np.int64, len(col))
+    except (ValueError, OverflowError):
+        out = None
+    if out is None or (out < 0).any():
+        for k, text in enumerate(col):  # slow path, only to name the line
+            _index(path, int(lines[k]), field, text)
+    return out
+
+
+def _float_column(path: Path, lines: np.ndarray, field: str, col: list[str]) -> np.ndarray:
+    try:
+        return np.fromiter((float(t) if t else 0.0 for t in col), np.float32, len(col))
+    except ValueError:
+        for k, text in enumerate(col):
+            try:
+                float(text or 0)
+            except ValueError:
+                raise InputFileError(
+                    f"{path} line {lines[k]}: field {field!r}: not a number: {text!r}"
+                ) from None
+        raise  # pragma: no cover - the loop finds it
+
+
+def _no_duplicates(path: Path, lines: np.ndarray, frame: np.ndarray, point: np.ndarray) -> None:
+    """Each (frame, point) once; the earliest repeat is reported with both lines."""
+    if frame.size < 2:
+        return
+    key = frame * (int(point.max()) + 1) + point
+    order = np.argsort(key, kind="stable")
+    same = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if same.size:
+        later = order[same + 1]  # stable sort: the second of each equal pair is later
+        k = int(np.argmin(later))
+        first, second = int(order[same[k]]), int(later[k])
+        raise InputFileError(
+            f"{path} line {lines[second]}: frame {frame[second]} point {point[second]} "
+            f"already given on line {lines[first]}"
+        )
 
 
 class TrajectoryTruth:
@@ -332,25 +388,12 @@ def read_truth(path: str | Path) -> TrajectoryTruth | FrameTruth:
         return TrajectoryTruth(path, rows)
     if "frame" in header:
         cols = ("frame", "point", "label")
-        missing = [c for c in cols if c not in header]
-        if missing:
-            fh.close()
-            raise InputFileError(
-                f"{path} line 1: header lacks column {missing[0]!r} (expected {','.join(cols)})"
-            )
-        frames, points, labels = [], [], []
-        seen: dict[tuple[int, int], int] = {}
-        for line, (f, p, label) in _rows(path, fh, reader, header, cols):
-            fi, pi = _index(path, line, "frame", f), _index(path, line, "point", p)
-            if (fi, pi) in seen:
-                raise InputFileError(
-                    f"{path} line {line}: frame {fi} point {pi} already given on line {seen[(fi, pi)]}"
-                )
-            seen[(fi, pi)] = line
-            frames.append(fi)
-            points.append(pi)
-            labels.append(label)
-        return FrameTruth(path, np.array(frames, np.int64), np.array(points, np.int64), labels)
+        fh.close()  # read again column-wise (the header is checked there)
+        lines, (f, p, labels) = _columns(path, cols)
+        frame = _index_column(path, lines, "frame", f)
+        point = _index_column(path, lines, "point", p)
+        _no_duplicates(path, lines, frame, point)
+        return FrameTruth(path, frame, point, labels)
     fh.close()
     raise InputFileError(
         f"{path} line 1: not a truth file: header must be point,name,kind,label or frame,point,label"
