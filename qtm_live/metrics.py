@@ -147,10 +147,14 @@ class Scores:
             f"TP {self.tp}  FP {self.fp} (noise {self.fp_noise}, wrong label {self.fp_wrong})  "
             f"FN {self.fn}  TN {self.tn}"
         )
+
+        def pc(x: float) -> str:
+            return "-" if math.isnan(x) else f"{100 * x:.2f} %"
+
         ratios = (
-            f"accuracy {pct(self.accuracy).strip()} %  precision {pct(self.precision).strip()} %  "
-            f"recall {pct(self.recall).strip()} %  F1 {pct(self.f1).strip()} %  "
-            f"mean per-frame accuracy {pct(self.mean_frame_accuracy).strip()} %"
+            f"accuracy {pc(self.accuracy)}  precision {pc(self.precision)}  "
+            f"recall {pc(self.recall)}  F1 {pc(self.f1)}  "
+            f"mean per-frame accuracy {pc(self.mean_frame_accuracy)}"
         )
         tracklets = (
             f"tracklets {self.n_tracklets} ({self.n_marker_tracklets} of markers, "

@@ -191,3 +191,8 @@ def test_table_is_readable():
     lines = text.splitlines()
     row_b = next(line for line in lines if line.startswith("B "))
     assert row_b.split()[1:7] == ["4", "3", "3", "0", "0", "1"]
+
+
+def test_table_shows_undefined_ratios_as_a_dash():
+    text = score(*rows((0, 0, _, A))).table()  # nothing labelled: precision 0/0
+    assert "precision -  recall 0.00 %" in text

@@ -143,6 +143,41 @@ def test_raw_file_counts_skipped_points_as_unlabelled(tmp_path, capsys):
     check_mixed(json.loads(out_json.read_text()))
 
 
+def test_synthetic_take_end_to_end(tmp_path, capsys):
+    # A committed synthetic raw take and its truth (kinds include "empty" trajectories that
+    # are never present). Predictions that give every marker point its true label and leave
+    # noise alone must score 100 %; dropping one marker row with --raw makes exactly one FN.
+    from qtm_live.c3dio import read_c3d
+
+    raw = ROOT / "tests" / "data" / "synth_d02_front_crawl.c3d"
+    truth = raw.with_suffix(".truth.csv")
+    if not raw.exists() or not truth.exists():
+        pytest.skip("synthetic take tests/data/synth_d02_front_crawl.c3d not present")
+    rec = read_c3d(raw)
+    names = {}
+    for line in truth.read_text().splitlines()[1:]:
+        point, _name, kind, label = line.split(",")
+        names[int(point)] = label if kind == "marker" else ""
+    fi, pi = np.nonzero(rec.present)
+    body = [f"{f},{p},{names[p]},1" for f, p in zip(fi.tolist(), pi.tolist())]
+    pred = write(
+        tmp_path / "perfect.csv", "frame,point,label,confidence\n" + "\n".join(body) + "\n"
+    )
+    out_json = tmp_path / "s.json"
+    assert run_score(capsys, pred, "--truth", truth, "--raw", raw, "--json", out_json)[0] == 0
+    d = json.loads(out_json.read_text())
+    assert d["accuracy"] == 1.0 and d["mean_frame_accuracy"] == 1.0 and d["n_points"] == len(fi)
+    assert d["tn"] > 0 and d["label_changes"] == 0 and d["frames_to_first_correct_p95"] == 0
+    k = next(i for i, line in enumerate(body) if line.split(",")[2])  # first marker row
+    dropped = write(
+        tmp_path / "dropped.csv",
+        "frame,point,label,confidence\n" + "\n".join(body[:k] + body[k + 1 :]) + "\n",
+    )
+    assert run_score(capsys, dropped, "--truth", truth, "--raw", raw, "--json", out_json)[0] == 0
+    d2 = json.loads(out_json.read_text())
+    assert (d2["fn"], d2["tp"], d2["n_points"]) == (1, d["tp"] - 1, d["n_points"])
+
+
 def test_flicker_through_the_command(tmp_path, capsys):
     # One marker (*0, LHEAD) over frames 0-5 predicted LHEAD, RHEAD, LHEAD, -, LHEAD, LHEAD:
     # TP 4, FP 1 (wrong), FN 1, label changes 2, drops 1, per 1000 track-frames 2000/6.

@@ -8,7 +8,7 @@ columns ignored):
                 point are 0-based indices into the input file (point = trajectory index in the raw
                 C3D); label empty when left unlabelled; confidence may be empty.
   truth, either per trajectory   point,name,kind,label   one row per raw trajectory; kind is
-                marker/ghost/duplicate/outlier/extraneous; label is the marker-set name when
+                marker/ghost/duplicate/outlier/extraneous/empty; label is the marker-set name when
                 kind=marker, else empty; it holds for every frame the trajectory is present.
   or per frame  frame,point,label   the marker samples; a (frame, point) without a row, or with
                 an empty label, is noise.
@@ -32,7 +32,9 @@ from qtm_live.errors import InputFileError
 from qtm_live.markerset import SWIMMER21_LABELS
 from qtm_live.metrics import Scores, score
 
-NOISE_KINDS = ("ghost", "duplicate", "outlier", "extraneous")
+# "empty": an all-NaN trajectory of an untrimmed export (qtm_live.synth); never present, so
+# it never enters the scores.
+NOISE_KINDS = ("ghost", "duplicate", "outlier", "extraneous", "empty")
 KINDS = ("marker", *NOISE_KINDS)
 
 
