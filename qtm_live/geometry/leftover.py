@@ -23,9 +23,12 @@ def run(lab: Labelling) -> int:
     own = lab.owner[lab.owner >= 0]
     labelled[np.unique(own)] = True
     left = np.flatnonzero(take.present.any(axis=0) & ~labelled)
+    already = {t for d in lab.log.of_kind("overlap") for t in d.tracklets}
     if left.size:
         trajs = np.stack([lab.trajectory(m) for m in range(len(lab.labels))], axis=1)  # (F, M, 3)
         for t in left:
+            if int(t) in already:  # lost an intersection check: recorded there
+                continue
             f = np.flatnonzero(take.present[:, t])
             d = np.linalg.norm(trajs[f] - take.positions[f, t][:, None, :], axis=2)  # (k, M)
             with warnings.catch_warnings():

@@ -10,7 +10,8 @@ from the plane of hip, knee and calf (the leg's hinge plane, which turns with th
 The circle is kept at the reference's size rather than re-intersected every frame: the ankle lies
 nearly on the knee-calf line, where the intersection multiplies knee-calf distance noise by
 about 3.5 (17 mm median error against 4 mm on the synthetic swimmer). Where the hip is not seen,
-the last frame's plane is carried by the segment's rigid motion (projected onto the new axis).
+the plane is carried with the pelvis's rigid motion, interpolated in the pelvis frame across the
+gap, and projected onto the current axis.
 Samples are marked RECONSTRUCTED, never measured."""
 
 from __future__ import annotations
@@ -66,6 +67,39 @@ def circle_points(k: np.ndarray, c: np.ndarray, along: float, radius: float, y: 
     return k + along * x + radius * (np.cos(phase) * y + np.sin(phase) * z)
 
 
+def _pelvis_frames(lab: Labelling) -> np.ndarray:
+    """(frames, 3, 3) orthonormal pelvis axes (columns) from SPINE, LWAIST, RWAIST; NaN if absent."""
+    sp, lw, rw = (lab.trajectory(n).astype(np.float64) for n in ("SPINE", "LWAIST", "RWAIST"))
+    ax = _unit(lw - rw)
+    up = np.cross(lw - sp, rw - sp)
+    fw = _unit(np.cross(up, ax))
+    return np.stack([ax, fw, np.cross(ax, fw)], axis=-1)
+
+
+def carry_plane(y_world: np.ndarray, lab: Labelling, need: np.ndarray) -> np.ndarray:
+    """Fill frames without the hip-plane direction: interpolate it in the pelvis's own frame
+    between the frames around the gap (offline we may look ahead), since the leg turns with the
+    pelvis; where the pelvis is absent too, carry the last direction in the world."""
+    rot = _pelvis_frames(lab)
+    have = ~np.isnan(y_world[:, 0])
+    pel = ~np.isnan(rot[:, 0, 0])
+    y_local = np.einsum("fji,fj->fi", rot, y_world)  # R^T y
+    src = np.flatnonzero(have & pel)
+    y = y_world.copy()
+    fill = need & ~have & pel
+    if src.size and fill.any():
+        f = np.flatnonzero(fill)
+        loc = np.stack([np.interp(f, src, y_local[src, j]) for j in range(3)], axis=1)
+        y[f] = np.einsum("fij,fj->fi", rot[f], loc)
+    last = None
+    for f in range(len(y)):  # frames with neither hip nor pelvis
+        if not np.isnan(y[f, 0]):
+            last = y[f]
+        elif need[f] and last is not None:
+            y[f] = last
+    return y
+
+
 def run(lab: Labelling, ref: Reference) -> list[str]:
     """Reconstruct every recipe marker that has no sample in the whole take; returns them."""
     done = []
@@ -80,15 +114,7 @@ def run(lab: Labelling, ref: Reference) -> list[str]:
             continue
         along, radius, phase = reference_local(ref, target)
         _, y_hip, _ = _plane_axes(k, c, h)
-        # Carry the hinge plane across frames without a hip: forward, then backward for the start.
-        y = y_hip.copy()
-        for order in (range(len(y)), range(len(y) - 1, -1, -1)):
-            last = None
-            for f in order:
-                if not np.isnan(y[f, 0]):
-                    last = y[f]
-                elif ok[f] and last is not None:
-                    y[f] = last
+        y = carry_plane(y_hip, lab, ok)
         use = ok & ~np.isnan(y[:, 0])
         pts = np.full((lab.take.n_frames, 3), np.nan)
         pts[use] = circle_points(k[use], c[use], along, radius, y[use], phase)

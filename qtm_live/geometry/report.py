@@ -46,7 +46,7 @@ def _fill_plots(result: CleanResult, rate: float, first_frame: int) -> list[tupl
 
     measured, recon = fill_levels(result)
     n = measured.shape[0]
-    w = max(1, int(round(FILL_WINDOW_S * rate)))
+    w = max(1, min(n, int(round(FILL_WINDOW_S * rate))))
     kernel = np.ones(w)
     norm = np.convolve(np.ones(n), kernel, mode="same")  # windows cut by the take's ends
     frames = np.arange(n) + first_frame
