@@ -31,6 +31,7 @@ class Triangle:
     slots: tuple[int, int, int]
     cost: float
     common_rows: np.ndarray  # window rows (oldest first index) where all three were seen
+    size: float = 1.0  # the triangle's size against the reference (within the allowed range)
 
 
 def _angles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -51,8 +52,14 @@ def find_triangles(
     tol: Tolerances,
     min_common: int,
     max_triangles: int = 64,
+    size_range: tuple[float, float] = (1.0, 1.0),
 ) -> list[Triangle]:
-    """Candidate pelvis triangles among `slots` (the current frame's usable points)."""
+    """Candidate pelvis triangles among `slots` (the current frame's usable points).
+
+    `size_range`: the subject's pelvis size against the reference is unknown without a
+    calibration (a 1.55 m swimmer has a 10 % smaller pelvis than the 1.75 m marker set): each
+    triangle's lengths are compared with the reference scaled by its own size, clipped to
+    this range; angles, being scale-free, carry the shape test."""
     n = len(slots)
     if n < 3 or window.filled < min_common:
         return []
@@ -60,9 +67,11 @@ def find_triangles(
     cur = hist[-1]
     d_now = np.linalg.norm(cur[:, None, :] - cur[None, :, :], axis=-1)
     sw, ww = ref.d_spine_waist, ref.d_waists
-    lo_sw, hi_sw = min(ref.d_spine_left, ref.d_spine_right) - tol.side_mm, max(ref.d_spine_left, ref.d_spine_right) + tol.side_mm
+    k_lo, k_hi = size_range
+    lo_sw = min(ref.d_spine_left, ref.d_spine_right) * k_lo - tol.side_mm
+    hi_sw = max(ref.d_spine_left, ref.d_spine_right) * k_hi + tol.side_mm
     side_ok = (d_now > lo_sw) & (d_now < hi_sw)
-    base_ok = np.abs(d_now - ww) < tol.side_mm
+    base_ok = (d_now > ww * k_lo - tol.side_mm) & (d_now < ww * k_hi + tol.side_mm)
     plaus = np.triu(side_ok | base_ok, 1)
     ii, jj = np.nonzero(plaus)
     if len(ii) < 3:
@@ -121,8 +130,9 @@ def find_triangles(
     )  # (T, 3 choices, 3)
     others = np.array([[1, 2], [0, 2], [0, 1]])
     m_sp, m_w = ref.angles[0], 0.5 * (ref.angles[1] + ref.angles[2])
+    size = np.clip(sides.sum(axis=-1) / (2.0 * sw + ww), k_lo, k_hi)  # (T, 3 choices)
     fit = (
-        np.abs(sides[..., 0] - sw) + np.abs(sides[..., 1] - sw) + np.abs(sides[..., 2] - ww)
+        np.abs(sides[..., 0] - sw * size) + np.abs(sides[..., 1] - sw * size) + np.abs(sides[..., 2] - ww * size)
     ) / tol.side_mm + (
         np.abs(ang_mean - m_sp) / tol.spine_angle_deg
         + (np.abs(ang_mean[:, others[:, 0]] - m_w) + np.abs(ang_mean[:, others[:, 1]] - m_w)) / tol.waist_angle_deg
@@ -135,6 +145,8 @@ def find_triangles(
     w1, w2 = others[spine, 0], others[spine, 1]
     th_sp, th_w1, th_w2 = ang_mean[t, spine], ang_mean[t, w1], ang_mean[t, w2]
     d1, d2, dw = sides[t, spine, 0], sides[t, spine, 1], sides[t, spine, 2]
+    k = size[t, spine]
+    sw_k, ww_k = sw * k, ww * k
     good = np.all(ang_sd < tol.sd_angle_deg, axis=1)
     good &= np.abs(d1 - d2) < tol.side_mm
     good &= np.abs(th_w1 - th_w2) < tol.waist_angle_deg
@@ -143,9 +155,9 @@ def find_triangles(
     # Table 4-2: comparison with the marker set (or calibration) values.
     good &= np.abs(th_sp - m_sp) < tol.spine_angle_deg
     good &= (np.abs(th_w1 - m_w) < tol.waist_angle_deg) & (np.abs(th_w2 - m_w) < tol.waist_angle_deg)
-    good &= (np.abs(d1 - sw) < tol.side_mm) & (np.abs(d2 - sw) < tol.side_mm) & (np.abs(dw - ww) < tol.side_mm)
+    good &= (np.abs(d1 - sw_k) < tol.side_mm) & (np.abs(d2 - sw_k) < tol.side_mm) & (np.abs(dw - ww_k) < tol.side_mm)
     cost = (
-        (np.abs(d1 - sw) + np.abs(d2 - sw) + np.abs(dw - ww)) / tol.side_mm
+        (np.abs(d1 - sw_k) + np.abs(d2 - sw_k) + np.abs(dw - ww_k)) / tol.side_mm
         + np.abs(th_sp - m_sp) / tol.spine_angle_deg
         + (np.abs(th_w1 - m_w) + np.abs(th_w2 - m_w)) / tol.waist_angle_deg
     )
@@ -157,6 +169,7 @@ def find_triangles(
                 slots=(int(slots[v[spine[k]]]), int(slots[v[w1[k]]]), int(slots[v[w2[k]]])),
                 cost=float(cost[k]),
                 common_rows=np.flatnonzero(both[:, k]),
+                size=float(size[k, spine[k]]),
             )
         )
     return out

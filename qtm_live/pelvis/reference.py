@@ -56,6 +56,10 @@ class PelvisReference:
     template: np.ndarray  # (k, 3) body-frame positions of TEMPLATE_MARKERS
     template_names: tuple[str, ...]
     scale: float  # subject size / marker-set size (1 for the marker set itself)
+    # The confusable triangle STOM / LWAIST / RWAIST (STOM mirrors SPINE across the waist line):
+    # its axes in the body frame and its centre in body coordinates, None without STOM.
+    decoy_tilt: np.ndarray | None = None
+    decoy_offset: np.ndarray | None = None
     distance_sd: float = 0.0  # measured SDs over the calibration trial (0 if not measured)
     angle_sd: float = 0.0
     source: str = "markerset"
@@ -119,6 +123,16 @@ def _from_positions(pos: np.ndarray, ms: MarkerSet, source: str) -> PelvisRefere
     names = tuple(n for n in TEMPLATE_MARKERS if n in i)
     template = np.nanmean(local[:, [i[n] for n in names]], axis=0)
     keep = np.isfinite(template[:, 0])
+    decoy_tilt = decoy_offset = None
+    if "STOM" in i:
+        st = pos[:, i["STOM"]]
+        okd = np.isfinite(st[:, 0])
+        if okd.any():
+            dtri = triangle_axes(st[okd], lw[okd], rw[okd])
+            u, _, vt = np.linalg.svd(np.einsum("fji,fjk->fik", body[okd], dtri).mean(axis=0))
+            decoy_tilt = u @ vt
+            dc = (st[okd] + lw[okd] + rw[okd]) / 3.0 - centre[okd]
+            decoy_offset = np.einsum("fji,fj->fi", body[okd], dc).mean(axis=0)
     ms_ref = reference_from_markerset(ms) if source != "markerset" else None
     d_mean = float((d_sl.mean() + d_sr.mean() + d_ww.mean()) / 3.0)
     scale = 1.0 if ms_ref is None else d_mean / ((ms_ref.d_spine_left + ms_ref.d_spine_right + ms_ref.d_waists) / 3.0)
@@ -131,6 +145,8 @@ def _from_positions(pos: np.ndarray, ms: MarkerSet, source: str) -> PelvisRefere
         template=template[keep],
         template_names=tuple(n for n, k in zip(names, keep) if k),
         scale=float(scale),
+        decoy_tilt=decoy_tilt,
+        decoy_offset=decoy_offset,
         distance_sd=float(max(d_sl.std(), d_sr.std(), d_ww.std())) if len(d_sl) > 1 else 0.0,
         angle_sd=float(ang.std(axis=0).max()) if len(d_sl) > 1 else 0.0,
         source=source,

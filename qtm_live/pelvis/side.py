@@ -27,6 +27,17 @@ def body_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisRef
     return triangle_axes(s, left, right) @ ref.tilt.T
 
 
+def _scores(points, apex, w1, w2, tilt, offset, template, cap_mm) -> np.ndarray:
+    """(2,) template scores of the hypotheses W1-left and W1-right: mean over template markers
+    of the distance from the predicted position to the nearest point, capped."""
+    centre = (apex + w1 + w2) / 3.0
+    axes = triangle_axes(np.stack([apex, apex]), np.stack([w1, w2]), np.stack([w2, w1])) @ tilt.T  # (2, 3, 3)
+    pred = centre + np.einsum("kj,hij->hki", template - offset, axes)
+    diff = pred[:, :, None, :] - points[None, None, :, :]
+    d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))  # (2, k)
+    return np.minimum(d, cap_mm).mean(axis=1)
+
+
 def template_evidence(
     points: np.ndarray,
     s: np.ndarray,
@@ -34,20 +45,31 @@ def template_evidence(
     w2: np.ndarray,
     ref: PelvisReference,
     cap_mm: float,
+    size: float = 1.0,
 ) -> tuple[float, float]:
     """(evidence, best score): evidence = score(W1 right) - score(W1 left) in mm, where a
     hypothesis' score is the mean over template markers of the distance to the nearest point,
-    capped at cap_mm. `points` are the other usable points of the frame (pelvis excluded)."""
+    capped at cap_mm. `points` are the other usable points of the frame (pelvis excluded);
+    `size` scales the template to the subject."""
     if len(points) == 0 or len(ref.template) == 0:
         return 0.0, cap_mm
-    centre = (s + w1 + w2) / 3.0
-    # Both hypotheses at once: axes (2, 3, 3), predicted template (2, k, 3).
-    axes = triangle_axes(np.stack([s, s]), np.stack([w1, w2]), np.stack([w2, w1])) @ ref.tilt.T
-    pred = centre + np.einsum("kj,hij->hki", ref.template, axes)
-    diff = pred[:, :, None, :] - points[None, None, :, :]
-    d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))  # (2, k)
-    scores = np.minimum(d, cap_mm).mean(axis=1)
-    return float(scores[1] - scores[0]), float(scores.min())
+    sc = _scores(points, s, w1, w2, ref.tilt, np.zeros(3), ref.template * size, cap_mm)
+    return float(sc[1] - sc[0]), float(sc.min())
+
+
+def decoy_margin(
+    points: np.ndarray, s: np.ndarray, w1: np.ndarray, w2: np.ndarray, ref: PelvisReference, cap_mm: float, size: float = 1.0
+) -> float:
+    """How much better (mm) the body is explained if the apex is STOM rather than SPINE: the
+    STOM / waist triangle is the one near-copy of the pelvis on the body. Positive: decoy.
+    The STOM template marker is left out of both scores (the apex itself is excluded)."""
+    if ref.decoy_tilt is None or len(points) == 0:
+        return -np.inf
+    keep = np.array([n != "STOM" for n in ref.template_names])
+    tmpl = ref.template[keep] * size
+    real = _scores(points, s, w1, w2, ref.tilt, np.zeros(3), tmpl, cap_mm).min()
+    decoy = _scores(points, s, w1, w2, ref.decoy_tilt, ref.decoy_offset * size, tmpl, cap_mm).min()
+    return float(real - decoy)
 
 
 def labelled_evidence(

@@ -30,7 +30,7 @@ from qtm_live.pelvis import side
 from qtm_live.pelvis.candidates import Triangle, find_triangles
 from qtm_live.pelvis.evidence import SideEvidence
 from qtm_live.pelvis.majority_axis import majority_axis_ok
-from qtm_live.pelvis.reference import PelvisReference, triangle_axes
+from qtm_live.pelvis.reference import PelvisReference, cross3, triangle_axes
 from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.window import PointWindow
 
@@ -56,6 +56,10 @@ class TrackerConfig:
     side_every: int = 2
     use_majority_axis: bool = True
     majority_axis_max_points: int = 25
+    size_range: tuple[float, float] = (1.0, 1.0)
+    decoy_margin_mm: float = 5.0
+    anchor_fit_mm: float = 15.0
+    anchor_rigid_sd_mm: float = 15.0
     max_slots: int = 256
 
 
@@ -88,8 +92,13 @@ class PelvisTracker:
         self.last_full: np.ndarray | None = None  # (3, 3) last frame all three were measured
         self.last_full_t = -(10**9)
         self.bad_template = 0
+        self.size = 1.0
+        self.banned: dict[int, int] = {}  # keys shown not to be pelvis markers, until frame
         self.centres: deque[np.ndarray] = deque(maxlen=11)
         self.spin = np.zeros(3)
+        self.anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._rigid_keys: np.ndarray | None = None
+        self._anchor_t = -(10**9)
         self._prev_axes: np.ndarray | None = None
         self._prev_axes_t = -(10**9)
         self.t = -1
@@ -101,7 +110,7 @@ class PelvisTracker:
     def _ref_len(self, i: int, j: int) -> float:
         r = self.ref
         table = {(0, 1): r.d_spine_left, (0, 2): r.d_spine_right, (1, 2): r.d_waists}
-        return table[(min(i, j), max(i, j))]
+        return table[(min(i, j), max(i, j))] * self.size
 
     def _neighbours(self, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions before and now of the keyed points seen in both of the last two frames
@@ -128,31 +137,148 @@ class PelvisTracker:
             self.spin = 0.7 * self.spin + 0.3 * rv
         self._prev_axes, self._prev_axes_t = axes, self.t
 
+    def _store_anchor(self, full: np.ndarray) -> None:
+        """At a frame with all three measured, remember the points that move rigidly with the
+        pelvis (their distances to the three pelvis markers steady over the window): while some
+        pelvis markers are hidden, their motion since then (not since the previous frame, so
+        errors do not add up) fixes what the visible markers cannot. Points that merely travel
+        with the body (noise riding along, swinging limbs) are not rigid and are left out."""
+        w = self.window
+        now = w.pos[w.row]
+        if self.t % 5 == 0 or self._rigid_keys is None:
+            near = np.isfinite(now[:, 0]) & (np.linalg.norm(now - full.mean(axis=0), axis=1) < 450.0 * self.ref.scale)
+            pel = self._pelvis_slots()
+            near[pel] = False
+            sl = np.flatnonzero(near)
+            keys = np.zeros(0, np.int64)
+            if len(sl) and len(pel) == 3:
+                hist = w.ordered(np.concatenate([np.array(pel), sl])).astype(np.float64)  # (F, 3 + m, 3)
+                d = np.linalg.norm(hist[:, 3:, None, :] - hist[:, None, :3, :], axis=-1)  # (F, m, 3)
+                seen = np.isfinite(d).all(axis=2)
+                cnt = seen.sum(axis=0)
+                with np.errstate(invalid="ignore"):
+                    sd = np.nanstd(np.where(seen[..., None], d, np.nan), axis=0).max(axis=1)
+                rigid = (cnt >= self.cfg.min_common_frames) & (sd < self.cfg.anchor_rigid_sd_mm * self.ref.scale)
+                # Too few rigid ones (a turn bends every joint): all of them, the fit's residual
+                # test then keeps those that moved together.
+                keys = w.slot_key[sl[rigid] if rigid.sum() >= 3 else sl].copy()
+            self._rigid_keys = keys
+        keys = self._rigid_keys
+        slots = np.array([w.slot_of.get(int(k), -1) for k in keys], np.int64)
+        ok = slots >= 0
+        pos = now[np.maximum(slots, 0)].astype(np.float64) if len(slots) else np.zeros((0, 3))
+        ok &= np.isfinite(pos[:, 0]) if len(slots) else ok
+        self.anchor = (full.copy(), keys[ok], pos[ok])
+
+    def _anchor_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Anchor positions and current positions of the anchor's points still seen now."""
+        if self.anchor is None:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        _, keys, before = self.anchor
+        w = self.window
+        now = w.pos[w.row]
+        slots = np.array([w.slot_of.get(int(k), -1) for k in keys], np.int64)
+        ok = slots >= 0
+        if ok.any():
+            cur = now[np.maximum(slots, 0)].astype(np.float64)
+            ok &= np.isfinite(cur[:, 0])
+        else:
+            cur = np.zeros((len(keys), 3))
+        return before[ok], cur[ok]
+
+    def _predict_from_anchor(self, meas: list[np.ndarray | None], vis: list[int]) -> np.ndarray | None:
+        """The anchor triangle moved onto the visible markers, the rest of its motion from the
+        surrounding points (robust rigid fit); None when too few surrounding points remain."""
+        if self.anchor is None or self.t - self._anchor_t > self.cfg.coast_frames:
+            return None
+        tri0 = self.anchor[0]
+        nb0, nb1 = self._anchor_pairs()
+        if len(vis) == 2:
+            a, b = vis
+            if len(nb0) < 3:
+                return None
+            rot = _min_rotation(tri0[b] - tri0[a], meas[b] - meas[a])
+            m0, m1 = 0.5 * (tri0[a] + tri0[b]), 0.5 * (meas[a] + meas[b])
+            tri = (tri0 - m0) @ rot.T + m1
+            nb = (nb0 - m0) @ rot.T + m1
+            axis = meas[b] - meas[a]
+            axis = axis / (np.linalg.norm(axis) + 1e-12)
+            keep = np.ones(len(nb), bool)
+            phi = 0.0
+            for _ in range(2):  # fit, drop the points that moved on their own, refit
+                u = nb[keep] - m1
+                v = nb1[keep] - m1
+                u -= np.outer(u @ axis, axis)
+                v -= np.outer(v @ axis, axis)
+                phi = float(np.arctan2(np.sum(cross3(u, v) @ axis), np.sum(u * v)))
+                r = _rotmat(axis * phi)
+                res = np.linalg.norm((nb - m1) @ r.T + m1 - nb1, axis=1)
+                keep = res < self.cfg.anchor_fit_mm * self.ref.scale
+                if keep.sum() < 3:
+                    return None  # the points around move on their own: no better than the spin prior
+            r = _rotmat(axis * phi)
+            return (tri - m1) @ r.T + m1
+        src = nb0
+        dst = nb1
+        wts = np.ones(len(nb0))
+        if len(vis) == 1:
+            src = np.concatenate([tri0[vis], nb0])
+            dst = np.concatenate([meas[vis[0]][None], nb1])
+            wts = np.concatenate([[10.0], wts])
+        if len(src) < 3:
+            return None
+        fit = _kabsch(src, dst, wts)
+        if fit is None:
+            return None
+        rot, tr = fit
+        res = np.linalg.norm(src @ rot.T + tr - dst, axis=1)
+        keep = res < self.cfg.anchor_fit_mm * self.ref.scale
+        if len(vis) == 1:
+            keep[0] = True
+        if keep.sum() < 3:
+            return None
+        if keep.sum() < len(keep):
+            fit = _kabsch(src[keep], dst[keep], wts[keep])
+            if fit is None:
+                return None
+            rot, tr = fit
+            res = np.linalg.norm(src[keep] @ rot.T + tr - dst[keep], axis=1)
+            if res.max() > self.cfg.anchor_fit_mm * self.ref.scale:
+                return None
+        out = tri0 @ rot.T + tr
+        if len(vis) == 1:
+            out += meas[vis[0]] - out[vis[0]]
+        return out
+
     def _predict(self, meas: list[np.ndarray | None]) -> np.ndarray:
-        """Positions of all three from the measured ones and the previous estimate: the previous
-        triangle turned by the last angular velocity (constant-spin prior, decaying), then the
-        smallest motion that puts it on the visible markers; with none visible, moved by the
-        median motion of the points around it."""
+        """Positions of all three from the measured ones: from the anchor frame and the points
+        around the pelvis when enough of them are seen, else the previous estimate turned by the
+        last angular velocity (a decaying constant-spin prior) and then moved the least that puts
+        it on the visible markers (none visible: the median motion of the points around it)."""
         prev = self.est
         vis = [i for i in range(3) if meas[i] is not None]
         if len(vis) == 3:
             full = np.array(meas, dtype=np.float64)
             self._learn_spin(full)
+            self._store_anchor(full)
+            self._anchor_t = self.t
             return full
         self.spin *= 0.99
-        c = prev.mean(axis=0)
-        out = (prev - c) @ _rotmat(self.spin).T + c
-        if len(vis) == 2:
-            a, b = vis
-            rot = _min_rotation(out[b] - out[a], meas[b] - meas[a])
-            m0, m1 = 0.5 * (out[a] + out[b]), 0.5 * (meas[a] + meas[b])
-            out = (out - m0) @ rot.T + m1
-        elif len(vis) == 1:
-            out = out + (meas[vis[0]] - out[vis[0]])
-        else:
-            nb_before, nb_now = self._neighbours(c)
-            if len(nb_now):
-                out = out + np.median(nb_now - nb_before, axis=0)
+        out = self._predict_from_anchor(meas, vis)
+        if out is None:
+            c = prev.mean(axis=0)
+            out = (prev - c) @ _rotmat(self.spin).T + c
+            if len(vis) == 2:
+                a, b = vis
+                rot = _min_rotation(out[b] - out[a], meas[b] - meas[a])
+                m0, m1 = 0.5 * (out[a] + out[b]), 0.5 * (meas[a] + meas[b])
+                out = (out - m0) @ rot.T + m1
+            elif len(vis) == 1:
+                out = out + (meas[vis[0]] - out[vis[0]])
+            else:
+                nb_before, nb_now = self._neighbours(c)
+                if len(nb_now):
+                    out = out + np.median(nb_now - nb_before, axis=0)
         for i in vis:
             out[i] = meas[i]
         return out
@@ -211,7 +337,7 @@ class PelvisTracker:
             for p in order[:4]:
                 if d[p] > radius:
                     break
-                if int(p) in taken:
+                if int(p) in taken or self._is_banned(int(self._keys_now[p])):
                     continue
                 if all(
                     abs(np.linalg.norm(pos[p] - pos[points[j]]) - self._ref_len(i, j)) < self.tol.side_mm
@@ -232,11 +358,33 @@ class PelvisTracker:
             self.has_identity = False
         return points
 
+    def _is_banned(self, key: int) -> bool:
+        until = self.banned.get(key)
+        if until is None:
+            return False
+        if until < self.t:
+            del self.banned[key]
+            return False
+        return True
+
     def _key_at(self, p: int) -> int:
         return int(self._keys_now[p])
 
+    def _body_fit(self, pos: np.ndarray, idx: list[int], size: float) -> tuple[bool, float, float, float]:
+        """Whether (spine, waist 1, waist 2) at these frame indices fits a body: the template gate
+        and the STOM decoy test. Returns (ok, side evidence mm, template score, decoy margin)."""
+        others = np.ones(len(pos), bool)
+        others[idx] = False
+        s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
+        cap = self.cfg.template_cap_mm * self.ref.scale * size
+        delta, score = side.template_evidence(pos[others], s_, w1, w2, self.ref, cap, size)
+        decoy = side.decoy_margin(pos[others], s_, w1, w2, self.ref, cap, size)
+        ok = score <= self.cfg.template_gate_mm * self.ref.scale * size and decoy <= self.cfg.decoy_margin_mm * self.ref.scale
+        return ok, delta, score, decoy
+
     def _candidates(self, slots: np.ndarray) -> list[Triangle]:
-        tris = find_triangles(self.window, slots[slots >= 0], self.ref, self.tol, self.cfg.min_common_frames)
+        tris = find_triangles(self.window, slots[slots >= 0], self.ref, self.tol, self.cfg.min_common_frames,
+                              size_range=self.cfg.size_range)
         if self.cfg.use_majority_axis:
             tris = [t for t in tris if majority_axis_ok(self.window, t, self.tol, self.cfg.majority_axis_max_points)[0]]
         return tris
@@ -253,6 +401,10 @@ class PelvisTracker:
                 for order in ((0, 1, 2), (0, 2, 1)):
                     cand = [idx[order[0]], idx[order[1]], idx[order[2]]]
                     if all(points[i] < 0 or points[i] == cand[i] for i in range(3)):
+                        if any(self._is_banned(int(keys[c])) for c in cand):
+                            continue
+                        if not self._body_fit(pos, cand, self.size)[0]:
+                            continue
                         for i in range(3):
                             if points[i] < 0:
                                 points[i] = cand[i]
@@ -266,18 +418,15 @@ class PelvisTracker:
         best = None
         for tri in tris[:8]:
             idx = [slot_to_idx[s] for s in tri.slots]
-            others = np.ones(len(pos), bool)
-            others[idx] = False
-            s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
-            delta, score = side.template_evidence(pos[others], s_, w1, w2, self.ref, self.cfg.template_cap_mm * self.ref.scale)
-            if score > self.cfg.template_gate_mm * self.ref.scale:
-                continue
-            total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale)
+            ok, delta, score, _ = self._body_fit(pos, idx, tri.size)
+            if not ok:
+                continue  # no body around it, or the apex is more likely STOM than SPINE
+            total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale * tri.size)
             if best is None or total < best[0]:
-                best = (total, idx, delta)
+                best = (total, idx, delta, tri.size)
         if best is None:
             return points
-        _, idx, delta = best
+        _, idx, delta, self.size = best
         s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
         value = delta / self.cfg.template_scale_mm
         source = "template"
@@ -317,11 +466,18 @@ class PelvisTracker:
         """With all three measured: keep weighing the sides (template, labels, travel), and
         drop an identity whose surroundings stopped looking like a body for a while."""
         s_, l_, r_ = (pos[p] for p in points)
-        others = np.ones(len(pos), bool)
-        others[points] = False
-        cap = self.cfg.template_cap_mm * self.ref.scale
-        delta, score = side.template_evidence(pos[others], s_, l_, r_, self.ref, cap)
-        if score > self.cfg.template_gate_mm * self.ref.scale * 1.25:
+        if self.cfg.size_range != (1.0, 1.0):
+            r = self.ref
+            k = (np.linalg.norm(s_ - l_) + np.linalg.norm(s_ - r_) + np.linalg.norm(l_ - r_)) / (r.d_spine_left + r.d_spine_right + r.d_waists)
+            self.size = float(np.clip(0.98 * self.size + 0.02 * k, *self.cfg.size_range))
+        ok, delta, score, decoy = self._body_fit(pos, list(points), self.size)
+        if decoy > 4.0 * self.cfg.decoy_margin_mm * self.ref.scale:
+            # Clearly STOM taken for SPINE (a completion gone wrong): the waists stay.
+            self.banned[int(self.keys[SPINE])] = self.t + self.cfg.forget_frames
+            self.keys[SPINE] = -1
+            self.seen_t[SPINE] = self.t - 1
+            return
+        if score > self.cfg.template_gate_mm * self.ref.scale * self.size * 1.25:
             self.bad_template += 1
             if self.bad_template * self.cfg.side_every > self.cfg.coast_frames:
                 self.has_identity = False

@@ -48,6 +48,10 @@ class PelvisParams(StageParams):
     # set plus this many near the candidate, noise was not cleaned and the checks are skipped.
     majority_axis_extra_points: int = Field(4, ge=0)
     pca_radius_mm: float = Field(1100.0, gt=0)
+    # Without a calibration the subject's size is unknown: pelvis lengths may be this much
+    # smaller or larger than the marker set's (0.85-1.15: a 1.5 m to a 2.0 m swimmer).
+    subject_size_range: tuple[float, float] = (0.85, 1.15)
+    decoy_margin_mm: float = Field(5.0, ge=0)
     # Tracking.
     coast_s: float = Field(0.5, ge=0)
     forget_s: float = Field(5.0, ge=0)
@@ -105,6 +109,8 @@ class PelvisStage(Stage):
             travel_min_speed_mm_s=p.travel_min_speed_mm_s,
             travel_weight=p.travel_weight,
             use_majority_axis=p.use_majority_axis,
+            size_range=(1.0, 1.0) if self.context.calibration is not None else tuple(p.subject_size_range),
+            decoy_margin_mm=p.decoy_margin_mm,
             majority_axis_max_points=self.context.markerset.n_markers + p.majority_axis_extra_points,
         )
         self.tracker = PelvisTracker(self.ref, self.tol, cfg)
