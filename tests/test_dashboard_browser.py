@@ -17,6 +17,7 @@ import json
 import math
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -41,7 +42,8 @@ N_UNLABELLED = 2
 
 
 # Pixels of the WebGL canvas (preserveDrawingBuffer) in a 9x9 box around a page position:
-# how many are bright (bones, #c9d6e3) and how many mid grey (unlabelled points, #7a7a7a).
+# how many are bright and unsaturated (bones, #c9d6e3; markers are saturated colours) and how
+# many mid grey (unlabelled points, #8a8a8a).
 PIXELS_JS = """(() => {
   const mid = (a, b) => ({x: (a.x + b.x) / 2, y: (a.y + b.y) / 2});
   const at = %s;
@@ -53,7 +55,7 @@ PIXELS_JS = """(() => {
   let bright = 0, grey = 0;
   for (let i = 0; i < d.length; i += 4) {
     const [R, G, B] = [d[i], d[i + 1], d[i + 2]];
-    if (R + G + B > 450) bright++;
+    if (R + G + B > 300 && Math.max(R, G, B) - Math.min(R, G, B) < 60) bright++;
     if (Math.max(R, G, B) - Math.min(R, G, B) < 12 && R > 70 && R < 180) grey++;
   }
   return {bright, grey, at};
@@ -179,8 +181,10 @@ async def chromium(binary: str):
                     "Emulation.setDeviceMetricsOverride",
                     {"width": 1024, "height": 768, "deviceScaleFactor": 1, "mobile": False},
                 )
-                yield cdp
-                cdp.reader.cancel()
+                try:
+                    yield cdp
+                finally:
+                    cdp.reader.cancel()
         finally:
             if proc.returncode is None:
                 proc.terminate()
@@ -282,13 +286,20 @@ async def test_dashboard_draws_live_labelled_markers():
             await asyncio.sleep(0.5)
             assert await page.eval("window.qtmLive.framesRendered") == rendered
             assert await page.eval("window.qtmLive.framesReceived") > received + 20
-            # What the counters claim is really on the canvas (pixels of the frozen view): a
-            # bone at the midpoint of LKNEE-LCALF, and a grey unlabelled point.
-            bone_px = await page.eval(
-                PIXELS_JS % "mid(qtmLive.screenPosition('LKNEE'), qtmLive.screenPosition('LCALF'))"
-            )
-            assert bone_px["bright"] > 0, bone_px
-            ghost = await page.eval("qtmLive.lastFrame.unlabelled[0].slice(0, 3)")
+            # What the counters claim is really on the canvas (pixels of the frozen view): bones
+            # at the midpoints of their markers, and a grey unlabelled point.
+            # Seen end-on a bone's midpoint hides behind its end markers: check several bones.
+            bone_px = []
+            for a, b in [
+                ("LSHO", "RSHO"),
+                ("LWAIST", "RWAIST"),
+                ("LHIP", "LKNEE"),
+                ("CHST", "STOM"),
+            ]:
+                where = f"mid(qtmLive.screenPosition('{a}'), qtmLive.screenPosition('{b}'))"
+                bone_px.append(await page.eval(PIXELS_JS % where))
+            assert any(px["bright"] > 0 for px in bone_px), bone_px
+            ghost = await page.eval("qtmLive.shownFrame.unlabelled[0].slice(0, 3)")
             ghost_px = await page.eval(PIXELS_JS % f"qtmLive.project({ghost})")
             assert ghost_px["grey"] > 0, ghost_px
 
@@ -306,6 +317,26 @@ async def test_dashboard_draws_live_labelled_markers():
             shot = await page.send("Page.captureScreenshot", {"format": "png"})
             (OUTPUT / "dashboard.png").write_bytes(base64.b64decode(shot["data"]))
             await page.eval("document.getElementById('play').click()")
+
+            # A portrait tablet: the panel moves under a still-visible 3D view.
+            await page.send(
+                "Emulation.setDeviceMetricsOverride",
+                {"width": 768, "height": 1024, "deviceScaleFactor": 1, "mobile": True},
+            )
+            layout = await page.wait_for(
+                """(() => { const v = document.getElementById('view').getBoundingClientRect(),
+                    p = document.getElementById('panel').getBoundingClientRect(),
+                    c = document.querySelector('#view canvas').getBoundingClientRect();
+                  return c.width > 700 && c.height > 300 && p.top >= v.bottom - 1 &&
+                    {view: [v.width, v.height], panel_top: p.top, canvas: [c.width, c.height]}; })()"""
+            )
+            assert layout["panel_top"] > 0, layout
+            shot = await page.send("Page.captureScreenshot", {"format": "png"})
+            (OUTPUT / "dashboard-portrait.png").write_bytes(base64.b64decode(shot["data"]))
+            await page.send(
+                "Emulation.setDeviceMetricsOverride",
+                {"width": 1024, "height": 768, "deviceScaleFactor": 1, "mobile": False},
+            )
 
             # Stream lost: a clear message; then automatic reconnection to a new server.
             port = server.port
@@ -339,3 +370,60 @@ async def test_dashboard_draws_live_labelled_markers():
         with contextlib.suppress(Exception):
             await feeder
         await server.close()
+
+
+async def test_dashboard_on_the_running_demo():
+    """The README's first command: `qtm-live demo` (replay -> labeller -> this server)."""
+    binary = chromium_binary()
+    root = Path(__file__).resolve().parent.parent
+    demo = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "qtm_live.cli",
+        "demo",
+        "--ws-port",
+        "0",
+        "--duration",
+        "60",
+        "--quiet",
+        cwd=root,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        url = None
+        deadline = time.monotonic() + 40
+        lines = []
+        while url is None and time.monotonic() < deadline:
+            line = (await asyncio.wait_for(demo.stdout.readline(), 40)).decode()
+            if not line:
+                break
+            lines.append(line)
+            if line.startswith("dashboard: "):
+                url = line.split(" ", 1)[1].strip()
+        assert url, f"demo printed no dashboard URL: {''.join(lines)[-2000:]}"
+        drain = asyncio.create_task(demo.stdout.read())  # keep the pipe from filling
+        async with chromium(binary) as page:
+            await page.send("Page.navigate", {"url": url})
+            await page.wait_for(
+                "window.qtmLive && window.qtmLive.framesReceived > 100 && "
+                "window.qtmLive.markersDrawn + window.qtmLive.unlabelledDrawn > 0",
+                30,
+            )
+            await page.wait_for("Number(document.getElementById('fps').textContent) > 20")
+            text = await page.eval("document.body.innerText")
+            session = await page.eval("window.qtmLive.session")
+            assert session["markers"] and all(name in text for name in session["markers"])
+            OUTPUT.mkdir(exist_ok=True)
+            shot = await page.send("Page.captureScreenshot", {"format": "png"})
+            (OUTPUT / "dashboard-demo.png").write_bytes(base64.b64decode(shot["data"]))
+        drain.cancel()
+    finally:
+        if demo.returncode is None:
+            demo.terminate()
+            try:
+                await asyncio.wait_for(demo.wait(), 10)
+            except TimeoutError:
+                demo.kill()
+                await demo.wait()

@@ -19,7 +19,7 @@ const state = {
   latest: null, framesReceived: 0, framesRendered: 0, markersDrawn: 0, unlabelledDrawn: 0,
   bonesDrawn: 0, connected: false, everConnected: false, attempts: 0, lastFrameAt: 0,
   paused: false, stats: null, fps: 0, latencyMs: null, coaching: null, corrections: 0,
-  samples: [], trails: [], webgl: false, error: null,
+  samples: [], trails: [], webgl: false, error: null, shown: null,
 };
 let view = null; // the three.js view, once created
 const fpsWindow = []; // arrival times (ms) of frames in the last second
@@ -37,6 +37,7 @@ window.qtmLive = {
   get stats() { return state.stats; },
   get coaching() { return state.coaching; },
   get lastFrame() { return state.latest; },
+  get shownFrame() { return state.shown; }, // the frame the 3D view displays
   get webgl() { return state.webgl; },
   get error() { return state.error; },
   screenPosition: (label) => view?.screenPosition(label) ?? null,
@@ -303,7 +304,7 @@ async function createView() {
 
   const namesLayer = $("names-layer");
   const tmp = new THREE.Vector3();
-  let lastPelvis = null;
+  let lastCentre = null;
 
   function applyFrame(f) {
     const p = f._p;
@@ -365,19 +366,36 @@ async function createView() {
       const r = (hd * Math.PI) / 180;
       arrow.setDirection(tmp.set(Math.cos(r), Math.sin(r), 0));
     }
-    if (pel && $("follow").checked) {
-      if (lastPelvis) {
-        const d = new THREE.Vector3(pel[0] - lastPelvis[0], pel[1] - lastPelvis[1], pel[2] - lastPelvis[2]);
+    const centre = viewCentre(f);
+    if (centre && $("follow").checked) {
+      if (lastCentre) {
+        const d = new THREE.Vector3(centre[0] - lastCentre[0], centre[1] - lastCentre[1], centre[2] - lastCentre[2]);
         camera.position.add(d); controls.target.add(d);
       } else {
-        recentre(pel);
+        recentre(centre);
       }
     }
-    lastPelvis = pel;
+    lastCentre = centre;
   }
 
-  function recentre(pel) {
-    const c = pel ?? (state.latest && pelvisCentre(state.latest._p, state.idx));
+  /** What the camera follows: the pelvis, else the labelled markers' mean, else all points'
+   * (before any label is given the view still shows the raw points). */
+  function viewCentre(f) {
+    const pel = pelvisCentre(f._p, state.idx);
+    if (pel) return pel;
+    const pts = [];
+    for (let i = 0; i < state.labels.length; i++) {
+      if (Number.isFinite(f._p[3 * i])) pts.push([f._p[3 * i], f._p[3 * i + 1], f._p[3 * i + 2]]);
+    }
+    if (!pts.length) for (const u of f.unlabelled) pts.push(u);
+    if (!pts.length) return null;
+    const c = [0, 0, 0];
+    for (const q of pts) { c[0] += q[0]; c[1] += q[1]; c[2] += q[2]; }
+    return c.map((v) => v / pts.length);
+  }
+
+  function recentre(centre) {
+    const c = centre ?? (state.shown && viewCentre(state.shown));
     if (!c) return;
     controls.target.set(c[0], c[1], c[2]);
     camera.position.set(c[0] - 1600, c[1] - 2000, c[2] + 1300);
@@ -444,7 +462,7 @@ async function createView() {
   function render() {
     requestAnimationFrame(render);
     const f = state.latest;
-    if (f && f !== applied && !state.paused) { applyFrame(f); applied = f; state.framesRendered++; }
+    if (f && f !== applied && !state.paused) { applyFrame(f); applied = f; state.shown = f; state.framesRendered++; }
     controls.update();
     renderer.render(scene, camera);
     drawNames();
