@@ -38,6 +38,7 @@ class LiveOptions:
     token: str | None = None
     allowed_origins: tuple[str, ...] = ()
     rt_out_port: int | None = None
+    rt_out_host: str = "127.0.0.1"
     redis_url: str | None = None
     console: bool = True
     duration: float | None = None
@@ -75,10 +76,10 @@ class LiveApp:
         if o.rt_out_port is not None:
             from server.rt_out import LabelledRtServer
 
-            self.rt_out = LabelledRtServer("127.0.0.1", o.rt_out_port)
+            self.rt_out = LabelledRtServer(o.rt_out_host, o.rt_out_port, markerset=self.context.markerset)
             await self.rt_out.start()
             self.sinks.append(self.rt_out.sink)
-            print(f"labelled RT out: 127.0.0.1:{self.rt_out.port}", flush=True)
+            print(f"labelled RT out: {o.rt_out_host}:{self.rt_out.port}", flush=True)
         if o.redis_url:
             from server.redis_sink import RedisSink
 

@@ -40,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
         token=args.token,
         allowed_origins=tuple(args.allow_origin),
         rt_out_port=args.rt_out,
+        rt_out_host=args.rt_out_host,
         redis_url=args.redis,
         console=not args.quiet,
         duration=args.duration,

@@ -41,6 +41,7 @@ def add_publish_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--allow-origin", action="append", default=[], help="extra allowed browser Origin")
     g.add_argument("--no-ws", action="store_true", help="do not start the WebSocket server")
     g.add_argument("--rt-out", type=int, metavar="PORT", help="republish labelled frames as a QTM RT server")
+    g.add_argument("--rt-out-host", default="127.0.0.1", help="bind address of --rt-out")
     g.add_argument("--redis", metavar="URL", help="also publish to Redis Streams (redis://host:port)")
     g.add_argument("--quiet", action="store_true", help="no per-second status line")
     g.add_argument("--duration", type=float, help="stop after this many seconds")
@@ -73,6 +74,7 @@ def options_from_args(args: argparse.Namespace) -> LiveOptions:
         token=args.token,
         allowed_origins=tuple(args.allow_origin),
         rt_out_port=args.rt_out,
+        rt_out_host=args.rt_out_host,
         redis_url=args.redis,
         console=not args.quiet,
         duration=args.duration,
