@@ -23,11 +23,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from qtm_live.c3dio import read_c3d, write_c3d  # noqa: E402
-from qtm_live.geometry import pelvis_source  # noqa: E402
-from qtm_live.geometry.offline import label_take, pelvis_owner_from_labels  # noqa: E402
-from qtm_live.geometry.report import render  # noqa: E402
-from qtm_live.markerset import load_markerset  # noqa: E402
+from qtm_live.c3dio import read_c3d, write_c3d
+from qtm_live.geometry import pelvis_source
+from qtm_live.geometry.offline import label_take, pelvis_owner_from_labels
+from qtm_live.geometry.report import render
+from qtm_live.markerset import load_markerset
 
 REAL = ["qualisys_gait_cgm2_1_swimmer21.c3d", "qualisys_isb_200hz_swimmer21.c3d"]
 SHARED = ROOT.parent / "shared" / "data" / "c3d"

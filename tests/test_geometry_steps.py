@@ -140,3 +140,28 @@ def test_dropped_ankle_is_reconstructed_and_flagged_not_measured():
     # The other ankle (one-missing-ankle case) is still found from its knee and calf.
     assert (r.labelling.owner[:, IX["RANKLE"]] == keep.index(IX["RANKLE"])).all()
     assert r.labelling.log.of_kind("reconstructed")[0].marker == "LANKLE"
+
+
+def test_swapped_waists_are_put_back_and_recorded():
+    from qtm_live.geometry import pelvis_check
+
+    rng = np.random.default_rng(4)
+    body = body_motion(rng)
+    halves = []
+    for name in ("LWAIST", "RWAIST"):
+        a, b = np.full((N_FRAMES, 3), np.nan), np.full((N_FRAMES, 3), np.nan)
+        a[:60], b[60:] = body[:60, IX[name]], body[60:, IX[name]]
+        halves += [a, b]
+    others = [body[:, i] for i in range(MS.n_markers) if MS.labels[i] not in ("LWAIST", "RWAIST")]
+    take = Take.from_recording(raw_from(halves + others))  # 0,1: LWAIST halves; 2,3: RWAIST halves
+    lab = Labelling(take, MS.labels)
+    spine_col = 4 + [n for n in MS.labels if n not in ("LWAIST", "RWAIST")].index("SPINE")
+    lab.owner[:, IX["SPINE"]] = spine_col
+    lab.owner[:60, IX["LWAIST"]], lab.owner[:60, IX["RWAIST"]] = 2, 0  # first half swapped
+    lab.owner[60:, IX["LWAIST"]], lab.owner[60:, IX["RWAIST"]] = 1, 3
+    swaps = pelvis_check.verify_sides(lab, Reference.from_markerset(MS))
+    assert swaps == 1
+    assert (lab.owner[:60, IX["LWAIST"]] == 0).all() and (lab.owner[:60, IX["RWAIST"]] == 2).all()
+    assert (lab.owner[60:, IX["LWAIST"]] == 1).all()
+    d = lab.log.of_kind("ambiguous_side")
+    assert len(d) == 1 and d[0].step == "pelvis" and d[0].first_frame == 0 and d[0].last_frame == 59

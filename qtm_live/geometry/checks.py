@@ -6,7 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qtm_live.geometry.match import AngleCheck, DistanceCheck, PlaneCheck, Target, match_targets, signed_plane_distance
+from qtm_live.geometry.match import (
+    AngleCheck,
+    DistanceCheck,
+    PlaneCheck,
+    Target,
+    match_targets,
+    signed_plane_distance,
+)
 from qtm_live.geometry.reference import Reference
 from qtm_live.geometry.state import Labelling
 from qtm_live.geometry.tolerances import Tolerances
@@ -47,6 +54,8 @@ class Context:
         p = self.ref.positions
         sd = signed_plane_distance(p[:, ix[target]][:, None, :], p[:, ix["SPINE"]], p[:, ix["LWAIST"]], p[:, ix["RWAIST"]])[:, 0]
         sd = sd[~np.isnan(sd)] * self.ref.scale
+        if target in ("SPINE", "LWAIST", "RWAIST"):
+            return None  # on the plane by definition
         if sd.size == 0:  # the calibration never saw it: the T-pose's side
             t = self.ref.markerset.tpose_array[None]
             sd = signed_plane_distance(t[:, ix[target]][:, None, :], t[:, ix["SPINE"]], t[:, ix["LWAIST"]], t[:, ix["RWAIST"]])[:, 0]
@@ -64,10 +73,10 @@ class Context:
     # -- adaptive anchors ----------------------------------------------------------------------
     def augment(self, lab: Labelling, step: str, target: Target) -> Target:
         """With a calibration, make every distance check also a rigidity check (the candidate's
-        distance may vary only as much as the trial's did), and add the pelvis markers whose
-        distance to the target varied little in the trial as extra anchors (the pelvis is the
-        rigid base of the body; farther markers move with other joints and mislead when the take's
-        motion differs from the trial's).
+        distance may vary only as much as the trial's did), and add the pelvis markers and the
+        target's segment mates whose distance to it varied little in the trial as extra anchors
+        (the pelvis is the rigid base of the body, a segment is rigid; farther markers move with
+        other joints and mislead when the take's motion differs from the trial's).
         An elbow swinging past the hip meets the hip's mean distances by chance, not its
         constancy. With the T-pose alone (no variation known) the thesis's checks stand."""
         if not self.tol._adaptive:
@@ -81,7 +90,9 @@ class Context:
             checks.append(c)
         have = {c.ref for c in checks} | {target.marker}
         options = []
-        for name in ANCHOR_MARKERS:
+        ms = self.ref.markerset
+        mates = [ms.labels[i] for i in ms.segment_members[ms.markers[ti].segment] if i != ti]
+        for name in list(ANCHOR_MARKERS) + mates:
             m = self._i(name)
             if name in have or not np.any(lab.owner[:, m] >= 0):
                 continue

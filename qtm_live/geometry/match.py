@@ -104,7 +104,9 @@ def evaluate(lab: Labelling, target: Target, cand: np.ndarray, cand_pos: np.ndar
             err = np.maximum(err, np.maximum(0.0, chk.margin - np.sign(chk.expected) * mean) / chk.margin)
         if chk.tol is not None:
             err = np.maximum(err, np.abs(mean - chk.expected) / chk.tol)
-        err[n == 0] = np.inf
+        # Without the pelvis in the candidate's frames the side cannot be checked: then three
+        # distance checks must have held instead of two.
+        err[n == 0] = np.where(evaluable[n == 0] >= MIN_DISTANCE_CHECKS + 1, 0.0, np.inf)
         cost = np.maximum(cost, err)
     for chk in target.angles:
         a = angle_at(_point(lab, chk.vertex, cand_pos), _point(lab, chk.p, cand_pos), _point(lab, chk.q, cand_pos))
@@ -120,6 +122,21 @@ def signed_plane_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nda
     with np.errstate(invalid="ignore", divide="ignore"):
         n = n / np.linalg.norm(n, axis=-1, keepdims=True)
     return np.sum((p - a[:, None, :]) * n[:, None, :], axis=-1)
+
+
+def _cost_of(lab: Labelling, target: Target, frame_cost: np.ndarray, cand: np.ndarray):
+    """Per-frame cost of any tracklet for `target`: from this step's evaluation, or evaluated
+    now for a tracklet given earlier (by another pass or sweep) that the intersection check meets."""
+    col = {int(c): j for j, c in enumerate(cand)}
+
+    def cost(other: int) -> np.ndarray:
+        if other in col:
+            return frame_cost[:, col[other]]
+        one = np.array([other])
+        pos = lab.take.positions[:, one].copy()
+        return evaluate(lab, target, one, pos).frame_cost[:, 0]
+
+    return cost
 
 
 def _side_distance(lab: Labelling, ref: str, cand_pos: np.ndarray) -> np.ndarray:
@@ -154,14 +171,14 @@ def match_targets(lab: Labelling, step: str, targets: list[Target], near_fractio
                     lab.log.add("ambiguous_side", step, targets[choice[j]].marker, first, last, (int(cand[j]),),
                                 f"side references at {lo:.0f} and {hi:.0f} mm; took the nearer")
     order = np.argsort(np.where(choice >= 0, costs[np.maximum(choice, 0), np.arange(cand.size)], np.inf))
-    col = {int(c): j for j, c in enumerate(cand)}
+    cost_fns = [_cost_of(lab, t, e.frame_cost, cand) for t, e in zip(targets, evals)]
     for j in order:
         i = int(choice[j])
         if i < 0:
             continue
         t, m = int(cand[j]), lab.index(targets[i].marker)
         fc = evals[i].frame_cost
-        lab.assign(m, t, step, fc[:, j], lambda other, fc=fc: fc[:, col[other]] if other in col else np.full(fc.shape[0], np.nan))
+        lab.assign(m, t, step, fc[:, j], cost_fns[i])
         out[targets[i].marker].append(t)
         c = float(costs[i, j])
         if c > near_fraction:
@@ -222,9 +239,8 @@ def match_pairs(lab: Labelling, step: str, spec: PairSpec, near_fraction: float 
         li, ri = (a, b) if left_first else (b, a)
         pts = {"A": pos[common, li], "B": pos[common, ri]}
         for chk in spec.angles:
-            def P(n):  # noqa: E306
-                return pts[n] if n in pts else lab.trajectory(n)[common]
-            ang = angle_at(P(chk.vertex), P(chk.p), P(chk.q))
+            v, p_, q_ = (pts[n] if n in pts else lab.trajectory(n)[common] for n in (chk.vertex, chk.p, chk.q))
+            ang = angle_at(v, p_, q_)
             ang = ang[~np.isnan(ang)]
             cost = max(cost, abs(float(ang.mean()) - chk.expected) / chk.tol if ang.size else np.inf)
         if cost >= 1.0:
@@ -233,6 +249,7 @@ def match_pairs(lab: Labelling, step: str, spec: PairSpec, near_fraction: float 
         pairs.append((cost, li, ri, margin))
     pairs.sort()
     mL, mR = lab.index(spec.left), lab.index(spec.right)
+    single_cost = _cost_of(lab, Target(spec.left, spec.single, planes=spec.planes), single_fc, cand)
     given: dict[int, str] = {}
     for cost, li, ri, margin in pairs:
         for j, m, name in ((li, mL, spec.left), (ri, mR, spec.right)):
@@ -244,9 +261,7 @@ def match_pairs(lab: Labelling, step: str, spec: PairSpec, near_fraction: float 
                                 f"tracklet paired on both sides; kept {given[t]}")
                 continue
             given[t] = name
-            fc = single_fc
-            col = {int(c): k for k, c in enumerate(cand)}
-            lab.assign(m, t, step, fc[:, j], lambda o, fc=fc, col=col: fc[:, col[o]] if o in col else np.full(fc.shape[0], np.nan))
+            lab.assign(m, t, step, single_fc[:, j], single_cost)
             out[name].append(t)
             if cost > near_fraction:
                 first, last = lab.take.span(t)

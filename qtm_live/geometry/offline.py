@@ -14,7 +14,20 @@ import numpy as np
 
 from qtm_live.c3dio import Recording
 from qtm_live.geometry import (
-    calves_ankles, chest, elbows, hands, head, hips, knees, leftover, reconstruct, roi, shoulders, stomach,
+    calves_ankles,
+    chest,
+    elbows,
+    hands,
+    head,
+    hips,
+    knees,
+    leftover,
+    pelvis_check,
+    pelvis_fill,
+    reconstruct,
+    roi,
+    shoulders,
+    stomach,
 )
 from qtm_live.geometry.checks import Context
 from qtm_live.geometry.reference import Reference
@@ -129,22 +142,24 @@ def label_take(rec: Recording, ms: MarkerSet, *, calibration: Recording | None =
         used = pelvis_owner[:, j][pelvis_owner[:, j] >= 0]
         lab.used[np.unique(used)] = True
     ref = _reference(lab, ms, calibration, reference, rec.rate)
+    result_swaps = pelvis_check.verify_sides(lab, ref)
     tol = Tolerances(tolerance_params or ToleranceParams(), adaptive_ok=ref.has_variation)
     ctx = Context(ref, tol)
     result = CleanResult(lab, ref, tol, ms, pelvis_source)
     result.seconds["setup"] = time.perf_counter() - t0
     result.counts["pelvis"] = {n: len(lab.tracklets_of(n)) for n in PELVIS}
+    result.counts["pelvis_side_swaps"] = result_swaps
     for sweep in range(SWEEPS):
         # A second sweep finds fragments whose references were unlabelled the first time round
         # (a calf seen only while its knee was occluded, but next to the now-labelled ankle).
-        for name, fn in CHAIN:
+        for name, fn in CHAIN + ((("pelvis_fill", pelvis_fill.run),) if sweep else ()):
             if sweep and name == "roi":
                 continue
             t1 = time.perf_counter()
             out = fn(lab, ctx)
             result.seconds[name] = result.seconds.get(name, 0.0) + time.perf_counter() - t1
             got = out if isinstance(out, int) else {k: len(v) for k, v in out.items()}
-            if sweep == 0:
+            if name not in result.counts:
                 result.counts[name] = got
             elif isinstance(got, dict):
                 result.counts[name] = {k: result.counts[name][k] + v for k, v in got.items()}
@@ -152,9 +167,9 @@ def label_take(rec: Recording, ms: MarkerSet, *, calibration: Recording | None =
     result.counts["leftover_noise"] = leftover.run(lab)
     result.reconstructed = reconstruct.run(lab, ref)
     result.seconds["reconstruct"] = time.perf_counter() - t1
+    already = {d.marker for d in lab.log.of_kind("missing")}
     for m, name in enumerate(ms.labels):
-        if not np.any(lab.owner[:, m] >= 0) and name not in result.reconstructed:
-            if not lab.log.of_kind("missing") or all(d.marker != name for d in lab.log.of_kind("missing")):
-                lab.log.add("missing", "chain", name, 0, take.n_frames - 1, (), "no tracklet met this marker's checks")
+        if not np.any(lab.owner[:, m] >= 0) and name not in result.reconstructed and name not in already:
+            lab.log.add("missing", "chain", name, 0, take.n_frames - 1, (), "no tracklet met this marker's checks")
     result.seconds["total"] = time.perf_counter() - t0
     return result

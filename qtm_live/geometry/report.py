@@ -22,6 +22,11 @@ KIND_TITLES = {
     "missing": "Markers never found",
 }
 FILL_WINDOW_S = 1.0
+_STYLE = (
+    "<style>body{font-family:sans-serif;margin:1.5em;max-width:70em}table{border-collapse:collapse;"
+    "margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 6px;font-size:.85em;text-align:left}"
+    "th{background:#eee}.num{text-align:right}h2{margin-top:1.5em}img{display:block}</style></head><body>"
+)
 
 
 def _png(fig) -> str:
@@ -46,7 +51,7 @@ def _fill_plots(result: CleanResult, rate: float, first_frame: int) -> list[tupl
 
     measured, recon = fill_levels(result)
     n = measured.shape[0]
-    w = max(1, min(n, int(round(FILL_WINDOW_S * rate))))
+    w = max(1, min(n, round(FILL_WINDOW_S * rate)))
     kernel = np.ones(w)
     norm = np.convolve(np.ones(n), kernel, mode="same")  # windows cut by the take's ends
     frames = np.arange(n) + first_frame
@@ -81,9 +86,7 @@ def render(result: CleanResult, *, source: str, output: str, rate: float, first_
     lab = result.labelling
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>qtm-live clean report</title>",
-        "<style>body{font-family:sans-serif;margin:1.5em;max-width:70em}table{border-collapse:collapse;"
-        "margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 6px;font-size:.85em;text-align:left}"
-        "th{background:#eee}.num{text-align:right}h2{margin-top:1.5em}img{display:block}</style></head><body>",
+        _STYLE,
         f"<h1>qtm-live clean: {e(Path(source).name)}</h1>",
         "<table>",
         f"<tr><th>input</th><td>{e(source)}</td></tr><tr><th>output</th><td>{e(output)}</td></tr>",
@@ -94,7 +97,7 @@ def render(result: CleanResult, *, source: str, output: str, rate: float, first_
         f"<tr><th>tolerances</th><td>{'derived from the reference variation' if result.tolerances.adaptive_ok and result.tolerances.params.adaptive else 'thesis values (tables 4-3 to 4-13)'}</td></tr>",
         f"<tr><th>time</th><td>{result.seconds.get('total', 0.0):.2f} s</td></tr></table>",
     ]
-    names = lambda ts: ", ".join(tracklet_names[t] if 0 <= t < len(tracklet_names) else str(t) for t in ts)  # noqa: E731
+    names = lambda ts: ", ".join(tracklet_names[t] if 0 <= t < len(tracklet_names) else str(t) for t in ts)
     parts.append("<h2>Decisions to check</h2>")
     for kind, title in KIND_TITLES.items():
         items = lab.log.of_kind(kind)

@@ -27,14 +27,15 @@ def run(lab: Labelling, ctx: Context) -> int:
         return 0
     pos = lab.take.positions[:, cand]
     inside = np.zeros(pos.shape[:2], dtype=bool)
-    known = np.zeros(pos.shape[0], dtype=bool)
+    known = np.ones(pos.shape[0], dtype=bool)
     for traj, r in spheres:
         ok = ~np.isnan(traj[:, 0])
-        known |= ok
+        known &= ok
         d = np.linalg.norm(pos - traj[:, None, :], axis=2)
         inside |= d <= r
     present = ~np.isnan(pos[..., 0])
-    # Only frames where some sphere centre is known can say a sample is outside.
+    # Only frames with all four centres can say a sample is outside the body: with a shoulder
+    # hidden, its arm's sphere is unknown and the hand would look like noise.
     outside = present & ~inside & known[:, None]
     before = (present & ~lab.removed[:, cand]).any(axis=0)
     lab.removed[:, cand] |= outside

@@ -58,7 +58,7 @@ class GeometryLabelStage(Stage):
             self._sized = False
         self.chain = FrameChain(self.ref)
         self._decay = 0.5 ** (1.0 / (p.vote_half_life_s * rate))
-        self._forget = max(1, int(round(p.forget_s * rate)))
+        self._forget = max(1, round(p.forget_s * rate))
         self._votes: dict[int, np.ndarray] = {}
         self._seen: dict[int, int] = {}
         self._perimeters: list[float] = []
