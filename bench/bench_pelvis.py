@@ -28,10 +28,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from qtm_live.c3dio import read_c3d, recording_frames  # noqa: E402
-from qtm_live.markerset import load_markerset  # noqa: E402
-from qtm_live.pelvis import scenarios, scoring  # noqa: E402
-from qtm_live.stages.base import StageContext, build_stage  # noqa: E402
+from qtm_live.c3dio import read_c3d, recording_frames
+from qtm_live.markerset import load_markerset
+from qtm_live.pelvis import scenarios, scoring
+from qtm_live.stages.base import StageContext, build_stage
 
 REAL = ("qualisys_gait_cgm2_1_swimmer21.c3d", "qualisys_isb_200hz_swimmer21.c3d")
 SHARED = ROOT.parent / "shared" / "data" / "c3d"
@@ -110,7 +110,7 @@ def main(argv=None) -> int:
     upstream = [s for s in args.upstream.split(",") if s]
     print(f"{'take':34s} {'frames':>6s} {'found<=0.3s':>12s} {'labels ok':>10s} {'false':>7s} "
           f"{'heading<5':>9s} {'body<5':>7s} {'cost med/p99 ms':>16s}")
-    totals = dict(cases=0, found=0, rep=0, right=0, false=0, frames=0, al=0, h=0, b=0)
+    totals = {k: 0 for k in ("cases", "found", "rep", "right", "false", "frames", "al", "h", "b")}
     worst = {"found": 1.0, "right": 1.0, "false": 0.0, "h": 1.0, "b": 1.0}
     for sc in takes(args.quick, ms):
         s, cost = run_take(sc, ms, upstream)

@@ -14,8 +14,17 @@ Modules, one job each:
 
 from __future__ import annotations
 
-from qtm_live.pelvis.alignment import body_transform, heading_transform, rotation_error_deg, transform_for
-from qtm_live.pelvis.reference import PelvisReference, reference_from_calibration, reference_from_markerset
+from qtm_live.pelvis.alignment import (
+    body_transform,
+    heading_transform,
+    rotation_error_deg,
+    transform_for,
+)
+from qtm_live.pelvis.reference import (
+    PelvisReference,
+    reference_from_calibration,
+    reference_from_markerset,
+)
 from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.tracker import PelvisResult, PelvisTracker, TrackerConfig
 

@@ -3,9 +3,13 @@ aligned frame (p_aligned = T @ [p, 1]).
 
 - `heading`: a rotation about the world vertical so the swimmer faces +x (thesis 5.3.5.3), with
   the origin moved to the pelvis centre in x and y (height kept). The facing direction is the
-  waist line turned a quarter turn (left x vertical): defined for upright, prone, supine and
-  upside-down swimmers alike; only a swimmer lying on one side (waist line vertical) has no
-  heading from the waist line, and then the body's forward axis, flattened, is used.
+  waist line turned a quarter turn (left x vertical), i.e. where the swimmer would face if
+  turned upright about the waist line: an upright swimmer faces where the belly does, a prone
+  or supine one where the head goes or comes from, a head-down one is turned about the waist
+  line too (so one hanging head down with the belly towards +x has heading 180 degrees: a roll
+  would give 0, and the waist line is what stays well defined). Only a swimmer lying on one
+  side (waist line vertical) has no heading from the waist line; then the body's forward
+  axis, flattened, is used.
 - `body`: the full body frame of the pelvis: origin at the pelvis centre, +y from the right to
   the left waist, +z the body's up (the triangle's normal turned by the subject's pelvis tilt,
   so an upright subject gets the world's up), +x forward. Any attitude maps to the same

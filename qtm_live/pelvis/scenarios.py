@@ -56,7 +56,7 @@ def from_synth(take, ms: MarkerSet, name: str = "synth") -> Scenario:
     present = raw.present
     for i in range(raw.n_frames):
         cols = np.flatnonzero(present[i])
-        frames.append(Frame(number=raw.first_frame + i, timestamp_us=int(round(i * period)),
+        frames.append(Frame(number=raw.first_frame + i, timestamp_us=round(i * period),
                             positions=raw.positions[i, cols], ids=cols, residuals=raw.residuals[i, cols]))
         lab = labels[cols]
         truth.append(np.where(lab >= 0, to_ms[np.maximum(lab, 0)], -1))
@@ -144,7 +144,7 @@ def from_labelled(
         ids = np.concatenate([traj_id[i, mk], noise_id[i, nk]])
         tr = np.concatenate([marker_of[mk], np.full(int(nk.sum()), -1)])
         order = rng.permutation(len(ids))  # points arrive in no particular order
-        frames.append(Frame(number=i + 1, timestamp_us=int(round(i * period)), positions=p[order], ids=ids[order]))
+        frames.append(Frame(number=i + 1, timestamp_us=round(i * period), positions=p[order], ids=ids[order]))
         truth.append(tr[order].astype(np.int64))
     return Scenario(name, rec.rate, frames, truth, pelvis, calibration=calibration,
                     info={"seed": seed, "tracklets": int(traj_id.max() + 1)})

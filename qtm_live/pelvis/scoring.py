@@ -83,7 +83,7 @@ def score(outputs: list[Frame], point_truth: list[np.ndarray], pelvis_true: np.n
             if pos is not None and np.isfinite(truth).all():
                 for mode, acc in (("heading", herr), ("body", berr)):
                     acc.append(rotation_error_deg(transform_for(mode, *pos, ref), transform_for(mode, *truth, ref)))
-    w = max(1, int(round(within_s * rate)))
+    w = max(1, round(within_s * rate))
     cases = found = short = 0
     for t in range(n):
         if visible[t] and (t == 0 or not visible[t - 1]):

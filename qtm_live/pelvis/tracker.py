@@ -319,14 +319,18 @@ class PelvisTracker:
         vis = [i for i in range(3) if meas[i] is not None]
         for a in vis:
             for b in vis:
-                if a < b and meas[a] is not None and meas[b] is not None:
-                    if abs(np.linalg.norm(meas[a] - meas[b]) - self._ref_len(a, b)) > 2.0 * self.tol.side_mm:
-                        # Drop the one farther from where it was expected.
-                        worse = a if np.linalg.norm(meas[a] - self.est[a]) > np.linalg.norm(meas[b] - self.est[b]) else b
-                        meas[worse], points[worse], self.keys[worse] = None, -1, -1
+                if (
+                    a < b
+                    and meas[a] is not None
+                    and meas[b] is not None
+                    and abs(np.linalg.norm(meas[a] - meas[b]) - self._ref_len(a, b)) > 2.0 * self.tol.side_mm
+                ):
+                    # Drop the one farther from where it was expected.
+                    worse = a if np.linalg.norm(meas[a] - self.est[a]) > np.linalg.norm(meas[b] - self.est[b]) else b
+                    meas[worse], points[worse], self.keys[worse] = None, -1, -1
         self.est = self._predict(meas)
         # Re-acquire missing markers at their predicted positions.
-        taken = set(p for p in points if p >= 0)
+        taken = {p for p in points if p >= 0}
         for i in range(3):
             if points[i] >= 0:
                 continue
@@ -470,7 +474,7 @@ class PelvisTracker:
             r = self.ref
             k = (np.linalg.norm(s_ - l_) + np.linalg.norm(s_ - r_) + np.linalg.norm(l_ - r_)) / (r.d_spine_left + r.d_spine_right + r.d_waists)
             self.size = float(np.clip(0.98 * self.size + 0.02 * k, *self.cfg.size_range))
-        ok, delta, score, decoy = self._body_fit(pos, list(points), self.size)
+        _, delta, score, decoy = self._body_fit(pos, list(points), self.size)
         if decoy > 4.0 * self.cfg.decoy_margin_mm * self.ref.scale:
             # Clearly STOM taken for SPINE (a completion gone wrong): the waists stay.
             self.banned[int(self.keys[SPINE])] = self.t + self.cfg.forget_frames

@@ -23,7 +23,11 @@ import numpy as np
 from pydantic import Field
 
 from qtm_live.frame import Frame
-from qtm_live.pelvis.reference import PelvisReference, reference_from_calibration, reference_from_markerset
+from qtm_live.pelvis.reference import (
+    PelvisReference,
+    reference_from_calibration,
+    reference_from_markerset,
+)
 from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.tracker import PelvisTracker, TrackerConfig
 from qtm_live.stages.base import Stage, StageContext, StageParams, register_stage
@@ -92,12 +96,12 @@ class PelvisStage(Stage):
             maj_ww_deg=p.maj_ww_deg, pca_radius_mm=p.pca_radius_mm,
         )
         self.tol = base.scaled(self.ref)
-        window = max(3, int(round(p.window_s * rate)))
+        window = max(3, round(p.window_s * rate))
         cfg = TrackerConfig(
             window_frames=window,
-            min_common_frames=min(window, max(3, int(round(p.min_common_s * rate)))),
-            coast_frames=int(round(p.coast_s * rate)),
-            forget_frames=int(round(p.forget_s * rate)),
+            min_common_frames=min(window, max(3, round(p.min_common_s * rate))),
+            coast_frames=round(p.coast_s * rate),
+            forget_frames=round(p.forget_s * rate),
             max_speed_mm_s=p.max_speed_mm_s,
             rate=rate,
             reacquire_mm=p.reacquire_mm,
@@ -105,7 +109,7 @@ class PelvisStage(Stage):
             template_gate_mm=p.template_gate_mm,
             template_scale_mm=p.template_scale_mm,
             translation_scale_mm=p.translation_scale_mm,
-            translation_max_gap_frames=int(round(p.translation_max_gap_s * rate)),
+            translation_max_gap_frames=round(p.translation_max_gap_s * rate),
             travel_min_speed_mm_s=p.travel_min_speed_mm_s,
             travel_weight=p.travel_weight,
             use_majority_axis=p.use_majority_axis,
