@@ -137,6 +137,25 @@ def main() -> int:
                 print(line(f"{name[:24]} seed {seed}", s, secs, tk.raw.n_frames))
         if accs:
             print(f"   mean {np.mean(accs):.2f}%  worst take {np.min(accs):.2f}%")
+    print("== stress: real takes broken by geometry.fragment (tracklets of ~0.6 s, gaps to 15 frames, ghosts 15-40 mm"
+          " off a marker, strays), pelvis from stage, calibration: the labelled take; and without a calibration")
+    from qtm_live.geometry.fragment import fragment
+
+    for name in REAL[:1] if args.quick else REAL:
+        path = SHARED / name
+        if not path.exists():
+            continue
+        clean = read_c3d(path)
+        for cal_mode in ("calibration", "synthetic swimmer"):
+            accs = []
+            for seed in range(1 if args.quick else 3):
+                raw, ft = fragment(clean, seed)
+                truth = type("T", (), {"point_label": ft.point_label, "kind": ft.kind})
+                result, secs = run_clean(raw, ms, clean if cal_mode == "calibration" else None, False, tmp, truth)
+                s = score(result, raw, truth, ft.clean, ms)
+                accs.append(s["acc"])
+                print(line(f"{name[:22]} s{seed} {cal_mode[:5]}", s, secs, raw.n_frames))
+            print(f"   {cal_mode}: mean {np.mean(accs):.2f}%  worst take {np.min(accs):.2f}%")
     seconds = 20.0 if args.quick else 60.0
     tk = generate_take(["front_crawl", "turn", "breaststroke", "backstroke", "float_supine"], [seconds / 5] * 5, seed=777)
     result, secs = run_clean(tk.raw, ms, None, False, tmp, tk.truth)

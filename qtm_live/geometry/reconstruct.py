@@ -23,6 +23,7 @@ from qtm_live.geometry.state import Labelling
 
 STEP = "reconstruct"
 # marker -> (sphere centre 1 = knee, sphere centre 2 = calf, plane reference = hip)
+BRIDGE_S = 0.25  # gaps in knee/calf this short are bridged by interpolation
 RECIPES = {"LANKLE": ("LKNEE", "LCALF", "LHIP"), "RANKLE": ("RKNEE", "RCALF", "RHIP")}
 
 
@@ -100,6 +101,21 @@ def carry_plane(y_world: np.ndarray, lab: Labelling, need: np.ndarray) -> np.nda
     return y
 
 
+def bridge_gaps(pts: np.ndarray, max_gap: int) -> np.ndarray:
+    """Linear interpolation across gaps of at most `max_gap` frames (knee or calf hidden for a
+    moment); longer gaps stay empty rather than guessed."""
+    ok = ~np.isnan(pts[:, 0])
+    idx = np.flatnonzero(ok)
+    if idx.size < 2:
+        return pts
+    out = pts.copy()
+    for a, b in zip(idx[:-1], idx[1:]):
+        if 1 < b - a <= max_gap + 1:
+            w = (np.arange(a + 1, b) - a)[:, None] / (b - a)
+            out[a + 1:b] = pts[a] * (1 - w) + pts[b] * w
+    return out
+
+
 def run(lab: Labelling, ref: Reference) -> list[str]:
     """Reconstruct every recipe marker that has no sample in the whole take; returns them."""
     done = []
@@ -118,8 +134,9 @@ def run(lab: Labelling, ref: Reference) -> list[str]:
         use = ok & ~np.isnan(y[:, 0])
         pts = np.full((lab.take.n_frames, 3), np.nan)
         pts[use] = circle_points(k[use], c[use], along, radius, y[use], phase)
+        pts = bridge_gaps(pts, max(1, round(BRIDGE_S * lab.take.rate)))
         lab.reconstructed[:, m] = pts.astype(np.float32)
-        f = np.flatnonzero(use)
+        f = np.flatnonzero(~np.isnan(pts[:, 0]))
         if f.size:
             lab.log.add("reconstructed", STEP, target, f[0], f[-1], (),
                         f"never seen; {f.size} frames on the {kn}/{ca} sphere circle ({along:.0f} mm down the axis, radius {radius:.0f} mm, "
