@@ -85,3 +85,23 @@ def test_corrupted_real_take_with_its_calibration(shared_c3d, name):
     r = label_take(tk.raw, MS, calibration=clean, pelvis_owner=po)
     acc, _ = accuracy(r, tk.raw, tk.truth.point_label)
     assert acc >= 0.98, acc
+
+
+def test_every_ghost_and_duplicate_is_listed_as_an_overlap(synth_take, synth_result):
+    kinds = synth_take.truth.kind
+    shadows = {i for i, k in enumerate(kinds) if k in ("ghost", "duplicate") and synth_take.raw.present[:, i].any()}
+    assert shadows, "the synthetic take should have ghosts or duplicates"
+    listed = {t for d in synth_result.labelling.log.of_kind("overlap") for t in d.tracklets}
+    assert shadows <= listed, sorted(shadows - listed)
+
+
+def test_html_report_lists_decisions_with_file_frame_numbers(synth_take, synth_result):
+    from qtm_live.geometry.report import render
+
+    raw = synth_take.raw
+    text = render(synth_result, source="take.c3d", output="out.c3d", rate=raw.rate, first_frame=raw.first_frame,
+                  tracklet_names=raw.labels)
+    d = synth_result.labelling.log.of_kind("overlap")[0]
+    assert f"<td>{d.first_frame + raw.first_frame}-{d.last_frame + raw.first_frame}</td>" in text
+    assert raw.labels[d.tracklets[0]] in text
+    assert "Tolerances used" in text and "calibration" in text

@@ -16,6 +16,8 @@ Samples are marked RECONSTRUCTED, never measured."""
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 
 from qtm_live.geometry.reference import Reference
@@ -109,7 +111,7 @@ def bridge_gaps(pts: np.ndarray, max_gap: int) -> np.ndarray:
     if idx.size < 2:
         return pts
     out = pts.copy()
-    for a, b in zip(idx[:-1], idx[1:]):
+    for a, b in pairwise(idx):
         if 1 < b - a <= max_gap + 1:
             w = (np.arange(a + 1, b) - a)[:, None] / (b - a)
             out[a + 1:b] = pts[a] * (1 - w) + pts[b] * w

@@ -16,7 +16,7 @@ from qtm_live.errors import InputFileError
 from qtm_live.geometry.take import angle_at, nan_mean_std
 from qtm_live.markerset import MarkerSet
 
-_MAX_CAL_FRAMES = 3000
+_MAX_CAL_FRAMES = 3000  # a longer trial is subsampled: statistics need no more, and stay fast
 
 
 @dataclass
@@ -77,9 +77,6 @@ class Reference:
         a = angle_at(self.positions[:, vertex], self.positions[:, p], self.positions[:, q])
         mean, std, _ = nan_mean_std(a)
         return float(mean), float(std)
-
-    def mean_positions(self) -> np.ndarray:
-        return np.nanmean(self.positions, axis=0)
 
     @property
     def has_variation(self) -> bool:
