@@ -192,3 +192,21 @@ def test_params_are_validated():
         build_stage("pelvis", {"side_mm": -1}, ctx)
     st = build_stage("pelvis", {"window_s": 0.3}, ctx)
     assert st.tracker.cfg.window_frames == 30
+
+
+def test_empty_frames_and_missing_positions_are_harmless():
+    frames, _ = body_stream(60)
+    stream = []
+    for k, f in enumerate(frames):
+        if k % 10 == 5:
+            stream.append(Frame.empty(number=f.number, timestamp_us=f.timestamp_us))
+            continue
+        pos = f.positions.copy()
+        pos[0] = np.nan  # one point without a position
+        stream.append(f.evolve(positions=pos))
+    outs = run(PelvisStage(context=StageContext(markerset=MS)), stream)
+    assert outs[5].meta["pelvis"]["points"] == [-1, -1, -1]
+    found = [o for o in outs if o.meta["pelvis"]["measured"] == 3]
+    assert found, "the pelvis is still found around empty frames"
+    for o in found:
+        assert all(np.isfinite(o.positions[p]).all() for p in o.meta["pelvis"]["points"])

@@ -98,6 +98,8 @@ class PelvisTracker:
         self.spin = np.zeros(3)
         self.anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._rigid_keys: np.ndarray | None = None
+        self._rigid_w = np.zeros(0)
+        self._anchor_w = np.zeros(0)
         self._anchor_t = -(10**9)
         self._prev_axes: np.ndarray | None = None
         self._prev_axes_t = -(10**9)
@@ -151,6 +153,7 @@ class PelvisTracker:
             near[pel] = False
             sl = np.flatnonzero(near)
             keys = np.zeros(0, np.int64)
+            sds = np.zeros(0)
             if len(sl) and len(pel) == 3:
                 hist = w.ordered(np.concatenate([np.array(pel), sl])).astype(np.float64)  # (F, 3 + m, 3)
                 d = np.linalg.norm(hist[:, 3:, None, :] - hist[:, None, :3, :], axis=-1)  # (F, m, 3)
@@ -161,19 +164,24 @@ class PelvisTracker:
                 rigid = (cnt >= self.cfg.min_common_frames) & (sd < self.cfg.anchor_rigid_sd_mm * self.ref.scale)
                 # Too few rigid ones (a turn bends every joint): all of them, the fit's residual
                 # test then keeps those that moved together.
-                keys = w.slot_key[sl[rigid] if rigid.sum() >= 3 else sl].copy()
+                pick = rigid if rigid.sum() >= 3 else np.ones(len(sl), bool)
+                keys = w.slot_key[sl[pick]].copy()
+                sds = np.nan_to_num(sd[pick], nan=50.0)
             self._rigid_keys = keys
+            # The steadier a point was, the more it says about the pelvis (weights ~ 1 / sd^2).
+            self._rigid_w = 1.0 / (sds + 2.0 * self.ref.scale) ** 2
         keys = self._rigid_keys
         slots = np.array([w.slot_of.get(int(k), -1) for k in keys], np.int64)
         ok = slots >= 0
         pos = now[np.maximum(slots, 0)].astype(np.float64) if len(slots) else np.zeros((0, 3))
         ok &= np.isfinite(pos[:, 0]) if len(slots) else ok
         self.anchor = (full.copy(), keys[ok], pos[ok])
+        self._anchor_w = self._rigid_w[ok]
 
-    def _anchor_pairs(self) -> tuple[np.ndarray, np.ndarray]:
-        """Anchor positions and current positions of the anchor's points still seen now."""
+    def _anchor_pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Anchor positions, current positions and weights of the anchor's points seen now."""
         if self.anchor is None:
-            return np.zeros((0, 3)), np.zeros((0, 3))
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
         _, keys, before = self.anchor
         w = self.window
         now = w.pos[w.row]
@@ -184,7 +192,7 @@ class PelvisTracker:
             ok &= np.isfinite(cur[:, 0])
         else:
             cur = np.zeros((len(keys), 3))
-        return before[ok], cur[ok]
+        return before[ok], cur[ok], self._anchor_w[ok]
 
     def _predict_from_anchor(self, meas: list[np.ndarray | None], vis: list[int]) -> np.ndarray | None:
         """The anchor triangle moved onto the visible markers, the rest of its motion from the
@@ -192,7 +200,7 @@ class PelvisTracker:
         if self.anchor is None or self.t - self._anchor_t > self.cfg.coast_frames:
             return None
         tri0 = self.anchor[0]
-        nb0, nb1 = self._anchor_pairs()
+        nb0, nb1, nbw = self._anchor_pairs()
         if len(vis) == 2:
             a, b = vis
             if len(nb0) < 3:
@@ -210,7 +218,8 @@ class PelvisTracker:
                 v = nb1[keep] - m1
                 u -= np.outer(u @ axis, axis)
                 v -= np.outer(v @ axis, axis)
-                phi = float(np.arctan2(np.sum(cross3(u, v) @ axis), np.sum(u * v)))
+                wk = nbw[keep]
+                phi = float(np.arctan2(np.sum(wk * (cross3(u, v) @ axis)), np.sum(wk * np.sum(u * v, axis=1))))
                 r = _rotmat(axis * phi)
                 res = np.linalg.norm((nb - m1) @ r.T + m1 - nb1, axis=1)
                 keep = res < self.cfg.anchor_fit_mm * self.ref.scale
@@ -220,7 +229,7 @@ class PelvisTracker:
             return (tri - m1) @ r.T + m1
         src = nb0
         dst = nb1
-        wts = np.ones(len(nb0))
+        wts = nbw / max(float(nbw.max()), 1e-12) if len(nbw) else nbw
         if len(vis) == 1:
             src = np.concatenate([tri0[vis], nb0])
             dst = np.concatenate([meas[vis[0]][None], nb1])
@@ -287,6 +296,8 @@ class PelvisTracker:
     def step(self, keys: np.ndarray, pos: np.ndarray, labels: np.ndarray | None = None, label_index=None) -> PelvisResult:
         self.t += 1
         self._keys_now = keys
+        if len(self.banned) > 16:  # bounded: forget bans that ran out
+            self.banned = {k: u for k, u in self.banned.items() if u >= self.t}
         slots = self.window.push(keys, pos)
         pos64 = pos.astype(np.float64)
         index_of = {int(k): i for i, k in enumerate(keys.tolist())}

@@ -30,6 +30,7 @@ from qtm_live.pelvis.reference import (
 )
 from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.tracker import PelvisTracker, TrackerConfig
+from qtm_live.pelvis.window import point_keys
 from qtm_live.stages.base import Stage, StageContext, StageParams, register_stage
 
 
@@ -122,8 +123,9 @@ class PelvisStage(Stage):
         self.label_ids = np.array([ms.index[n] for n in ("SPINE", "LWAIST", "RWAIST")], np.int16)
 
     def step(self, frame: Frame) -> Frame:
-        usable = np.flatnonzero(frame.flags == 0)
-        keys_all = np.where(frame.track_ids >= 0, 2 * frame.track_ids, 2 * frame.ids + 1)
+        # Excluded by cleaning, or not a position at all (a source may pass NaN for a gap).
+        usable = np.flatnonzero((frame.flags == 0) & np.isfinite(frame.positions).all(axis=1))
+        keys_all = point_keys(frame)
         labels_in = frame.labels[usable]
         have_labels = bool((labels_in >= 0).any())
         res = self.tracker.step(
