@@ -1,0 +1,206 @@
+"""Per-track, per-frame input of the LSTM (thesis 5.3.5.7, made causal).
+
+For every point i of a frame (in the aligned body frame), the k nearest other points are
+ordered by their distance to i *in this frame* (the offline method orders by mean distance
+over a window, which needs the future). Per neighbour: the relative position (3 inputs) and,
+for the 5-input variant, the magnitudes of the relative velocity and acceleration. A presence
+bit per neighbour slot says whether the slot is filled (fewer than k+1 points in the frame),
+and the point's own aligned position is appended: after pelvis alignment it is the strongest
+single cue of which marker a point is. Features are scaled by training statistics
+(`Normaliser`), so the network sees inputs of order one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def n_features(k: int, five_input: bool) -> int:
+    """Length of one frame's feature vector."""
+    per = 5 if five_input else 3
+    return k * per + k + 3
+
+
+@dataclass
+class Normaliser:
+    """Scales of the inputs, measured on the training data (stored in the checkpoint)."""
+
+    pos_scale: float = 500.0  # mm: mean |relative position| component
+    vel_scale: float = 500.0  # mm/s: mean relative speed
+    acc_scale: float = 5000.0  # mm/s^2: mean relative acceleration
+    own_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)  # mm, own aligned position
+    own_scale: tuple[float, float, float] = (300.0, 300.0, 500.0)
+
+    def as_dict(self) -> dict:
+        return {
+            "pos_scale": float(self.pos_scale),
+            "vel_scale": float(self.vel_scale),
+            "acc_scale": float(self.acc_scale),
+            "own_mean": [float(v) for v in self.own_mean],
+            "own_scale": [float(v) for v in self.own_scale],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Normaliser:
+        return cls(
+            pos_scale=float(d["pos_scale"]),
+            vel_scale=float(d["vel_scale"]),
+            acc_scale=float(d["acc_scale"]),
+            own_mean=tuple(float(v) for v in d["own_mean"]),  # type: ignore[arg-type]
+            own_scale=tuple(float(v) for v in d["own_scale"]),  # type: ignore[arg-type]
+        )
+
+
+def frame_features(
+    pos: np.ndarray,
+    vel: np.ndarray | None,
+    acc: np.ndarray | None,
+    k: int,
+    norm: Normaliser,
+    five_input: bool,
+) -> np.ndarray:
+    """Features of every point of one frame: (n, n_features(k, five_input)) float32.
+
+    pos (n, 3) aligned positions in mm; vel, acc (n, 3) per-point velocity (mm/s) and
+    acceleration (mm/s^2) in the aligned frame (ignored by the 3-input variant).
+    """
+    n = pos.shape[0]
+    nf = n_features(k, five_input)
+    out = np.zeros((n, nf), dtype=np.float32)
+    if n == 0:
+        return out
+    pos = np.asarray(pos, dtype=np.float32)
+    rel = pos[None, :, :] - pos[:, None, :]  # rel[i, j] = p_j - p_i
+    d2 = np.einsum("ijk,ijk->ij", rel, rel)
+    np.fill_diagonal(d2, np.inf)
+    m = min(k, n - 1)
+    if m > 0:
+        if m < n - 1:
+            idx = np.argpartition(d2, m - 1, axis=1)[:, :m]
+            order = np.argsort(np.take_along_axis(d2, idx, axis=1), axis=1)
+            idx = np.take_along_axis(idx, order, axis=1)
+        else:
+            idx = np.argsort(d2, axis=1)[:, :m]
+        rows = np.arange(n)[:, None]
+        r = rel[rows, idx] / norm.pos_scale  # (n, m, 3)
+        out[:, : 3 * m] = r.reshape(n, 3 * m)
+        col = 3 * k
+        if five_input:
+            assert vel is not None and acc is not None
+            dv = vel[idx] - vel[:, None, :]
+            da = acc[idx] - acc[:, None, :]
+            out[:, col : col + m] = np.sqrt(np.einsum("ijk,ijk->ij", dv, dv)) / norm.vel_scale
+            out[:, col + k : col + k + m] = np.sqrt(np.einsum("ijk,ijk->ij", da, da)) / norm.acc_scale
+            col += 2 * k
+        out[:, col : col + m] = 1.0
+    own = (pos - np.asarray(norm.own_mean, dtype=np.float32)) / np.asarray(norm.own_scale, dtype=np.float32)
+    out[:, -3:] = own
+    return out
+
+
+class KinematicsTracker:
+    """Causal per-track velocity and acceleration by finite differences, in the aligned frame.
+
+    A track seen for the first time (or after a gap) has zero velocity and acceleration,
+    exactly as the training windows are built (`dataset.track_kinematics`).
+    """
+
+    def __init__(self) -> None:
+        self.last_pos: dict[int, np.ndarray] = {}
+        self.last_vel: dict[int, np.ndarray] = {}
+        self.last_frame: dict[int, int] = {}
+
+    def update(self, keys: np.ndarray, pos: np.ndarray, frame_no: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        n = len(keys)
+        vel = np.zeros((n, 3), dtype=np.float32)
+        acc = np.zeros((n, 3), dtype=np.float32)
+        for i, key in enumerate(keys.tolist()):
+            if self.last_frame.get(key) == frame_no - 1:
+                v = (pos[i] - self.last_pos[key]) / dt
+                pv = self.last_vel.get(key)
+                vel[i] = v
+                if pv is not None:
+                    acc[i] = (v - pv) / dt
+                self.last_vel[key] = v
+            else:
+                self.last_vel.pop(key, None)
+            self.last_pos[key] = pos[i].copy()
+            self.last_frame[key] = frame_no
+        return vel, acc
+
+    def forget_older_than(self, frame_no: int) -> None:
+        old = [k for k, f in self.last_frame.items() if f < frame_no]
+        for k in old:
+            self.last_frame.pop(k, None)
+            self.last_pos.pop(k, None)
+            self.last_vel.pop(k, None)
+
+
+def track_kinematics(pos: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Offline twin of `KinematicsTracker` for a whole take: pos (T, n, 3) with NaN where absent.
+
+    Velocity at t needs samples t and t-1; acceleration needs t, t-1, t-2 (zero otherwise).
+    """
+    dt = 1.0 / rate
+    v = np.zeros_like(pos)
+    a = np.zeros_like(pos)
+    if pos.shape[0] > 1:
+        d = (pos[1:] - pos[:-1]) / dt
+        v[1:] = np.nan_to_num(d, nan=0.0)
+        ok_v = ~np.isnan(d[..., 0])
+        if pos.shape[0] > 2:
+            dd = (d[1:] - d[:-1]) / dt
+            ok = ok_v[1:] & ok_v[:-1]
+            a[2:] = np.where(ok[..., None], np.nan_to_num(dd, nan=0.0), 0.0)
+    return v.astype(np.float32), a.astype(np.float32)
+
+
+def body_frame(spine: np.ndarray, lwaist: np.ndarray, rwaist: np.ndarray) -> np.ndarray:
+    """World -> pelvis body frame (4x4 float64): origin at the waist midpoint, +y to the
+    left waist, +x forward (away from SPINE, orthogonal to y), +z = x cross y (up in T-pose).
+
+    Used to build training data and as a fallback when the frame carries pelvis points but
+    no transform. Returns None-equivalent NaN matrix if the triangle is degenerate.
+    """
+    mid = 0.5 * (lwaist + rwaist)
+    y = lwaist - rwaist
+    ny = np.linalg.norm(y)
+    fwd = mid - spine
+    if ny < 1e-6:
+        return np.full((4, 4), np.nan)
+    y = y / ny
+    x = fwd - np.dot(fwd, y) * y
+    nx = np.linalg.norm(x)
+    if nx < 1e-6:
+        return np.full((4, 4), np.nan)
+    x = x / nx
+    z = np.cross(x, y)
+    r = np.stack([x, y, z])  # rows: body axes in world coordinates
+    t = np.eye(4)
+    t[:3, :3] = r
+    t[:3, 3] = -r @ mid
+    return t
+
+
+def body_frames(spine: np.ndarray, lwaist: np.ndarray, rwaist: np.ndarray) -> np.ndarray:
+    """Vectorised `body_frame` over (T, 3) inputs: (T, 4, 4), NaN where undefined."""
+    mid = 0.5 * (lwaist + rwaist)
+    y = lwaist - rwaist
+    y = y / np.linalg.norm(y, axis=1, keepdims=True)
+    fwd = mid - spine
+    x = fwd - np.sum(fwd * y, axis=1, keepdims=True) * y
+    x = x / np.linalg.norm(x, axis=1, keepdims=True)
+    z = np.cross(x, y)
+    r = np.stack([x, y, z], axis=1)
+    t = np.zeros((len(spine), 4, 4))
+    t[:, :3, :3] = r
+    t[:, :3, 3] = -np.einsum("tij,tj->ti", r, mid)
+    t[:, 3, 3] = 1.0
+    return t
+
+
+def apply_transform(t: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to (..., 3) positions."""
+    return (pos @ t[:3, :3].T + t[:3, 3]).astype(np.float32)

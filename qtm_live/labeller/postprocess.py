@@ -1,0 +1,114 @@
+"""Post-processing of one frame's labels (thesis 5.3.8): rigid-segment checks and Procrustes fill.
+
+Rigid-segment check: a labelled point whose distances to the other labelled markers of its
+segment fall outside mean +- k SD (k = 3, statistics of the training data or of the subject's
+calibration, plus a small floor for measurement noise) loses its label. On a two-marker
+segment the less confident of the pair loses it; on larger segments the point with the most
+violations goes first, until the segment is consistent.
+
+Procrustes fill: on a segment with at least three markers where a label is missing and at
+least two are labelled, each unlabelled point near the segment is tried as the missing one:
+the segment's reference coordinates are fitted rigidly (scipy orthogonal Procrustes) to the
+labelled points plus the candidate; the candidate whose fit residual is smallest and below a
+threshold, and whose distances pass the rigid check, gets the label.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import orthogonal_procrustes
+
+UNLABELLED = -1
+
+
+def _violates(d: float, mean: float, sd: float, k_sd: float, floor_mm: float) -> bool:
+    if not np.isfinite(mean):
+        return False
+    return abs(d - mean) > k_sd * (sd if np.isfinite(sd) else 0.0) + floor_mm
+
+
+def rigid_check(
+    pos: np.ndarray,
+    labels: np.ndarray,
+    conf: np.ndarray,
+    segments: list[list[int]],
+    mean: np.ndarray,
+    sd: np.ndarray,
+    *,
+    k_sd: float = 3.0,
+    floor_mm: float = 10.0,
+) -> np.ndarray:
+    """A copy of `labels` with the labels that break their segment's geometry removed."""
+    labels = labels.copy()
+    where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
+    for members in segments:
+        if len(members) < 2:
+            continue
+        present = [m for m in members if m in where]
+        while len(present) >= 2:
+            viol = {m: 0 for m in present}
+            for ai, a in enumerate(present):
+                for b in present[ai + 1 :]:
+                    d = float(np.linalg.norm(pos[where[a]] - pos[where[b]]))
+                    if _violates(d, mean[a, b], sd[a, b], k_sd, floor_mm):
+                        viol[a] += 1
+                        viol[b] += 1
+            worst = max(viol.values())
+            if worst == 0:
+                break
+            cands = [m for m in present if viol[m] == worst]
+            drop = min(cands, key=lambda m: float(conf[where[m]]))
+            labels[where[drop]] = UNLABELLED
+            present.remove(drop)
+            del where[drop]
+    return labels
+
+
+def procrustes_fill(
+    pos: np.ndarray,
+    labels: np.ndarray,
+    candidates: np.ndarray,
+    segments: list[list[int]],
+    reference: np.ndarray,
+    mean: np.ndarray,
+    sd: np.ndarray,
+    *,
+    tol_mm: float = 25.0,
+    k_sd: float = 3.0,
+    floor_mm: float = 10.0,
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Fill missing labels of >= 3-marker segments; returns new labels and (point, label) filled.
+
+    candidates: (n,) bool, points that may receive a label (usable and unlabelled).
+    reference: (M, 3) marker coordinates (marker set or calibration), any common frame.
+    """
+    labels = labels.copy()
+    filled: list[tuple[int, int]] = []
+    free = candidates & (labels < 0)
+    for members in segments:
+        if len(members) < 3:
+            continue
+        where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
+        have = [m for m in members if m in where]
+        missing = [m for m in members if m not in where]
+        if len(have) < 2 or not missing:
+            continue
+        hp = pos[[where[m] for m in have]].astype(np.float64)
+        for m in missing:
+            best, best_res = -1, tol_mm
+            for c in np.flatnonzero(free):
+                p = pos[c].astype(np.float64)
+                if any(_violates(float(np.linalg.norm(p - pos[where[a]])), mean[m, a], sd[m, a], k_sd, floor_mm) for a in have):
+                    continue
+                ref = reference[have + [m]]
+                obs = np.vstack([hp, p[None]])
+                rc, oc = ref - ref.mean(0), obs - obs.mean(0)
+                r, _ = orthogonal_procrustes(rc, oc)
+                res = float(np.max(np.linalg.norm(rc @ r - oc, axis=1)))
+                if res < best_res:
+                    best, best_res = int(c), res
+            if best >= 0:
+                labels[best] = m
+                free[best] = False
+                filled.append((best, m))
+    return labels, filled

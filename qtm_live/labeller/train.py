@@ -1,0 +1,158 @@
+"""Training of the LSTM labeller: random windows of tracklets, per-step cross-entropy,
+a validation split, early stopping, a progress line, and determinism under a seed.
+
+Fine-tuning (the thesis's transfer learning, 5.3.4.1) is the same loop started from a
+checkpoint's weights, usually with a lower learning rate and fewer steps.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from qtm_live.labeller.dataset import WindowSet
+from qtm_live.labeller.model import LabellerNet, ModelConfig
+
+
+@dataclass
+class TrainSettings:
+    seed: int = 0
+    batch: int = 128
+    steps_per_epoch: int = 200
+    max_epochs: int = 30
+    lr: float = 3e-3
+    patience: int = 4  # epochs without validation improvement before stopping
+    time_budget_s: float = 900.0
+    birth_fraction: float = 0.4  # share of windows that start at a tracklet's first frame
+    val_windows: int = 1500
+    progress: bool = True
+
+
+@dataclass
+class TrainResult:
+    net: LabellerNet
+    history: list[dict] = field(default_factory=list)
+    best_epoch: int = 0
+    seconds: float = 0.0
+    stopped: str = ""
+
+
+def sample_windows(ws: WindowSet, n: int, window: int, rng: np.random.Generator, birth_fraction: float):
+    """n windows (start row, length) of at most `window` consecutive frames of one tracklet."""
+    lens = ws.spans[:, 1] - ws.spans[:, 0]
+    w = np.minimum(lens, window).astype(np.float64)
+    span = rng.choice(len(ws.spans), size=n, p=w / w.sum())
+    s = ws.spans[span, 0]
+    ln = lens[span]
+    slack = np.maximum(ln - window, 0)
+    off = np.where(rng.random(n) < birth_fraction, 0, (rng.random(n) * (slack + 1)).astype(np.int64))
+    length = np.minimum(ln - off, window)
+    return s + off, length
+
+
+def gather(ws: WindowSet, starts: np.ndarray, lengths: np.ndarray):
+    """Padded batch: x (B, T, F) float32, y (B, T) int64 with -100 on padding."""
+    t_max = int(lengths.max())
+    b = len(starts)
+    idx = starts[:, None] + np.arange(t_max)[None, :]
+    valid = np.arange(t_max)[None, :] < lengths[:, None]
+    idx = np.where(valid, idx, 0)
+    x = ws.feats[idx].astype(np.float32)
+    x[~valid] = 0.0
+    y = np.where(valid, ws.labels[idx], -100)
+    return torch.from_numpy(x), torch.from_numpy(y.astype(np.int64)), b
+
+
+@torch.no_grad()
+def evaluate(net: LabellerNet, batches) -> tuple[float, float]:
+    net.eval()
+    loss_sum, n, correct = 0.0, 0, 0
+    crit = nn.CrossEntropyLoss(ignore_index=-100, reduction="sum")
+    for x, y, _ in batches:
+        logits, _ = net(x)
+        loss_sum += float(crit(logits.reshape(-1, logits.shape[-1]), y.reshape(-1)))
+        m = y >= 0
+        correct += int((logits.argmax(-1)[m] == y[m]).sum())
+        n += int(m.sum())
+    return loss_sum / max(n, 1), correct / max(n, 1)
+
+
+def _bar(epoch: int, step: int, steps: int, loss: float, val_acc: float | None, t0: float) -> str:
+    width = 24
+    done = int(width * step / steps)
+    va = "  -  " if val_acc is None else f"{100 * val_acc:5.2f}%"
+    return f"\repoch {epoch:2d} [{'#' * done}{'.' * (width - done)}] loss {loss:.4f} val acc {va} {time.time() - t0:5.0f}s"
+
+
+def train(
+    train_ws: WindowSet,
+    val_ws: WindowSet,
+    cfg: ModelConfig,
+    settings: TrainSettings,
+    init_state: dict | None = None,
+) -> TrainResult:
+    """Fit the network; returns the weights of the best validation epoch."""
+    torch.manual_seed(settings.seed)
+    rng = np.random.default_rng(settings.seed)
+    net = LabellerNet(cfg)
+    if init_state is not None:
+        net.load_state_dict(init_state)
+    opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=settings.max_epochs * settings.steps_per_epoch)
+    crit = nn.CrossEntropyLoss(ignore_index=-100)
+    vrng = np.random.default_rng(settings.seed + 1)
+    vs, vl = sample_windows(val_ws, settings.val_windows, cfg.window, vrng, settings.birth_fraction)
+    order = np.argsort(vl)
+    val_batches = [gather(val_ws, vs[order[i : i + 256]], vl[order[i : i + 256]]) for i in range(0, len(order), 256)]
+    best = (math.inf, 0.0)
+    best_state = {k: v.clone() for k, v in net.state_dict().items()}
+    result = TrainResult(net)
+    t0 = time.time()
+    bad = 0
+    out = sys.stderr
+    for epoch in range(1, settings.max_epochs + 1):
+        net.train()
+        run_loss = 0.0
+        for step in range(1, settings.steps_per_epoch + 1):
+            s, ln = sample_windows(train_ws, settings.batch, cfg.window, rng, settings.birth_fraction)
+            x, y, _ = gather(train_ws, s, ln)
+            logits, _ = net(x)
+            loss = crit(logits.reshape(-1, logits.shape[-1]), y.reshape(-1))
+            opt.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            run_loss = 0.95 * run_loss + 0.05 * loss.item() if step > 1 else loss.item()
+            if settings.progress and (step % 10 == 0 or step == settings.steps_per_epoch):
+                out.write(_bar(epoch, step, settings.steps_per_epoch, run_loss, best[1] if epoch > 1 else None, t0))
+                out.flush()
+        vloss, vacc = evaluate(net, val_batches)
+        result.history.append({"epoch": epoch, "train_loss": run_loss, "val_loss": vloss, "val_acc": vacc})
+        if settings.progress:
+            out.write(_bar(epoch, settings.steps_per_epoch, settings.steps_per_epoch, run_loss, vacc, t0) + f" val loss {vloss:.4f}\n")
+        if vloss < best[0] - 1e-4:
+            best = (vloss, vacc)
+            best_state = {k: v.clone() for k, v in net.state_dict().items()}
+            result.best_epoch = epoch
+            bad = 0
+        else:
+            bad += 1
+            if bad >= settings.patience:
+                result.stopped = f"early stop: no validation improvement for {bad} epochs"
+                break
+        if time.time() - t0 > settings.time_budget_s:
+            result.stopped = f"time budget {settings.time_budget_s:.0f}s reached"
+            break
+    else:
+        result.stopped = "max epochs"
+    net.load_state_dict(best_state)
+    net.eval()
+    result.seconds = time.time() - t0
+    return result

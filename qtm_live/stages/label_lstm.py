@@ -1,0 +1,250 @@
+"""Stage `label_lstm`: the causal LSTM labeller (thesis chapter 5, labelling each frame as it arrives).
+
+Per frame: the usable points (flags == 0) are put in the pelvis body frame, their features
+(labeller.features) step each track's LSTM state, the outputs accumulate as per-track
+evidence, and a Hungarian assignment with hysteresis gives labels; rigid-segment checks and
+a Procrustes fill follow. Tracks the model thinks are not markers get Flag.NOT_A_MARKER.
+A label change on a track is reported as a `Revision` in `frame.meta["revisions"]`.
+
+Alignment, in order of preference: the pelvis body frame of the pelvis stage's
+`meta["pelvis"]["positions"]` (measured or carried SPINE / LWAIST / RWAIST; else the points it
+pins, `meta["pelvis"]["points"]`): the frame the network was trained in; else `meta["transform"]`
+from the align stage, else the last frame's transform, else a translation to the centroid of
+the usable points (no rotation: accuracy then drops until a pelvis is found).
+
+Track identity: `frame.track_ids` where known (stitched), else the source trajectory id.
+The checkpoint: `context.extras["checkpoint"]` (a path or a loaded Checkpoint), else the
+`checkpoint` parameter, else the shipped `qtm_live/models/default.pt`. With
+`context.calibration` (a labelled Recording), the segment statistics and reference geometry
+come from it and, if `calibration_finetune_s` > 0, the network is fine-tuned on it first.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+
+from qtm_live.frame import Flag, Frame
+from qtm_live.labeller.assign import assign_labels
+from qtm_live.labeller.checkpoint import Checkpoint, load_checkpoint
+from qtm_live.labeller.evidence import Evidence
+from qtm_live.labeller.features import KinematicsTracker, apply_transform, body_frame, frame_features
+from qtm_live.labeller.model import IncrementalLSTM
+from qtm_live.labeller.postprocess import procrustes_fill, rigid_check
+from qtm_live.session import Revision
+from qtm_live.stages.base import Stage, StageParams, register_stage
+
+TRAIN_RATE = 100.0
+_CKPT_CACHE: dict[str, Checkpoint] = {}
+
+
+class LabelLstmParams(StageParams):
+    checkpoint: str | None = None
+    alignment: Literal["pelvis", "transform"] = "pelvis"
+    decay: float = 0.998  # evidence decay per LSTM step
+    min_prob: float = 0.3  # below this mean probability a track stays unlabelled
+    hysteresis: float = 3.0  # evidence ratio needed to take a track's label away
+    weight_cap: float = 30.0
+    not_marker_prob: float = 0.6  # mean P(not a marker) above which NOT_A_MARKER is set
+    rigid_check: bool = True
+    rigid_k_sd: float = 3.0
+    rigid_floor_mm: float = 10.0
+    procrustes: bool = True
+    procrustes_tol_mm: float = 25.0
+    forget_after_frames: int = 300  # state of a track unseen this long is dropped
+    calibration_finetune_s: float = 90.0
+    seed: int = 0
+
+
+def _resolve_checkpoint(ref, param: str | None) -> Checkpoint:
+    if isinstance(ref, Checkpoint):
+        return ref
+    path = str(ref) if ref is not None else param
+    key = path or "<default>"
+    if key not in _CKPT_CACHE:
+        _CKPT_CACHE[key] = load_checkpoint(path)
+    return _CKPT_CACHE[key]
+
+
+@register_stage
+class LabelLstm(Stage):
+    name = "label_lstm"
+    Params = LabelLstmParams
+
+    def __init__(self, params=None, *, context=None):
+        super_init = super().__init__
+        self._ckpt: Checkpoint | None = None
+        super_init(params, context=context)
+
+    # -- setup -----------------------------------------------------------------------------
+    def _load(self) -> None:
+        torch.set_num_threads(min(torch.get_num_threads(), 2))
+        p: LabelLstmParams = self.params  # type: ignore[assignment]
+        ckpt = _resolve_checkpoint(self.context.extras.get("checkpoint"), p.checkpoint)
+        ms = self.context.markerset
+        if list(ckpt.labels) != list(ms.labels):
+            from qtm_live.errors import ConfigError
+
+            raise ConfigError(f"label_lstm: checkpoint labels {ckpt.labels[:3]}... do not match marker set {ms.name}")
+        self._segments = [list(v) for v in ms.segment_members.values()]
+        self._reference = np.asarray(ckpt.tpose, dtype=np.float64)
+        self._mean, self._sd = ckpt.seg_mean(), ckpt.seg_sd()
+        if self.context.calibration is not None:
+            from qtm_live.labeller.calibrate import calibrate
+
+            ckpt = calibrate(
+                ckpt, self.context.calibration, ms, seed=p.seed, seconds=p.calibration_finetune_s, progress=False
+            )
+            self._reference = np.asarray(ckpt.tpose, dtype=np.float64)
+            self._mean, self._sd = ckpt.seg_mean(), ckpt.seg_sd()
+        self._ckpt = ckpt
+        idx = ms.index
+        self._pelvis_labels = [idx["SPINE"], idx["LWAIST"], idx["RWAIST"]]
+
+    def reset(self) -> None:
+        if getattr(self, "_ckpt", None) is None:
+            self._load()
+        assert self._ckpt is not None
+        cfg = self._ckpt.cfg
+        self._lstm = IncrementalLSTM(self._ckpt.net)
+        self._evidence = Evidence(cfg.n_classes, self.params.decay)  # type: ignore[attr-defined]
+        self._kin = KinematicsTracker()
+        self._label: dict[int, int] = {}
+        self._last_seen: dict[int, int] = {}
+        self._transform: np.ndarray | None = None
+        self._count = 0
+        self._steps = 0
+        self.alignment_source = "none"
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _stride(self) -> int:
+        return max(1, int(round(self.context.rate / TRAIN_RATE)))
+
+    def _align(self, frame: Frame, usable_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Transform world->aligned for this frame and the pinned labels (n,) per frame point."""
+        pinned = np.full(frame.n, -1, dtype=np.int64)
+        pel = frame.meta.get("pelvis")
+        t = None
+        if pel is not None and hasattr(pel, "get"):
+            pts = [int(i) for i in (pel.get("points") or [])]
+            if len(pts) == 3:
+                for j, i in enumerate(pts):
+                    if 0 <= i < frame.n:
+                        pinned[i] = self._pelvis_labels[j]
+            if self.params.alignment == "pelvis":  # type: ignore[attr-defined]
+                ppos = pel.get("positions")
+                if ppos is None and len(pts) == 3 and all(0 <= i < frame.n for i in pts):
+                    ppos = frame.positions[pts]
+                if ppos is not None:
+                    ppos = np.asarray(ppos, dtype=np.float64).reshape(3, 3)
+                    cand = body_frame(ppos[0], ppos[1], ppos[2])
+                    if np.isfinite(cand).all():
+                        t, self.alignment_source = cand, "pelvis"
+        if t is None and frame.meta.get("transform") is not None:
+            cand = np.asarray(frame.meta["transform"], dtype=np.float64)
+            if cand.shape == (4, 4) and np.isfinite(cand).all():
+                t, self.alignment_source = cand, "transform"
+        if t is None and self._transform is not None:
+            t, self.alignment_source = self._transform, "last"
+        if t is None:
+            t = np.eye(4)
+            if len(usable_idx):
+                t[:3, 3] = -frame.positions[usable_idx].mean(axis=0)
+            self.alignment_source = "centroid"
+        else:
+            self._transform = t
+        return t, pinned
+
+    # -- the step --------------------------------------------------------------------------
+    def step(self, frame: Frame) -> Frame:
+        assert self._ckpt is not None
+        p: LabelLstmParams = self.params  # type: ignore[assignment]
+        cfg = self._ckpt.cfg
+        n_mk = cfg.n_classes - 1
+        self._count += 1
+        usable = frame.usable
+        uidx = np.flatnonzero(usable)
+        keys_all = np.where(frame.track_ids >= 0, frame.track_ids, -(frame.ids + 2))
+        keys = keys_all[uidx]
+        t, pinned_all = self._align(frame, uidx)
+        stride = self._stride()
+        if (self._count - 1) % stride == 0:
+            # step the LSTM on the training-rate grid (every other frame at 200 Hz): the
+            # network's dynamics and the velocity features are those of 100 Hz
+            self._steps += 1
+            pos = apply_transform(t, frame.positions[uidx])
+            vel, acc = self._kin.update(keys, pos, self._steps, stride / self.context.rate)
+            feats = frame_features(pos, vel, acc, cfg.k, self._ckpt.normaliser, cfg.five_input)
+            prob = self._lstm.step(keys, feats)
+            self._evidence.add(keys, prob)
+        mlp, w = self._evidence.mean_logp(keys)
+        current = np.array([self._label.get(k, -1) for k in keys.tolist()], dtype=np.int64)
+        lab_u, conf_u = assign_labels(
+            mlp, w, current, pinned_all[uidx], min_prob=p.min_prob, hysteresis=p.hysteresis, weight_cap=p.weight_cap
+        )
+        labels = np.full(frame.n, -1, dtype=np.int64)
+        conf = np.zeros(frame.n, dtype=np.float32)
+        labels[uidx] = lab_u
+        conf[uidx] = conf_u
+        if p.rigid_check:
+            labels = rigid_check(
+                frame.positions, labels, conf, self._segments, self._mean, self._sd, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm
+            )
+            conf[labels < 0] = 0.0
+        not_marker = np.zeros(frame.n, dtype=bool)
+        not_marker[uidx] = (np.exp(mlp[:, -1]) > p.not_marker_prob) & (labels[uidx] < 0)
+        if p.procrustes:
+            cand = usable.copy()
+            labels, filled = procrustes_fill(
+                frame.positions, labels, cand, self._segments, self._reference, self._mean, self._sd,
+                tol_mm=p.procrustes_tol_mm, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm,
+            )
+            for i, m in filled:
+                conf[i] = 0.5
+                not_marker[i] = False
+        # revisions: a present track whose label changes from one label to another / to none
+        names = self.context.markerset.labels
+        revisions = []
+        for j, i in enumerate(uidx.tolist()):
+            k = int(keys[j])
+            old = self._label.get(k, -1)
+            new = int(labels[i])
+            if old >= 0 and new != old:
+                revisions.append(
+                    Revision(
+                        track_id=k, from_frame=frame.number, old_label=names[old],
+                        new_label=names[new] if new >= 0 else None,
+                        reason="label_lstm: evidence" if new >= 0 else "label_lstm: label dropped",
+                    )
+                )
+            if new >= 0:
+                self._label[k] = new
+            else:
+                self._label.pop(k, None)
+            self._last_seen[k] = self._count
+        flags = frame.flags.copy()
+        flags[not_marker] |= np.uint16(Flag.NOT_A_MARKER)
+        self._forget()
+        meta: dict = {}
+        if revisions:
+            meta["revisions"] = list(frame.meta.get("revisions", [])) + revisions
+        fb = self.context.extras.get("stitch_feedback")
+        if fb is not None and hasattr(fb, "update"):
+            fb.update(frame.track_ids, labels)
+        return frame.evolve(labels=labels.astype(np.int16), confidences=conf, flags=flags, meta_update=meta)
+
+    def _forget(self) -> None:
+        if self._count % 50:
+            return
+        horizon = self._count - self.params.forget_after_frames  # type: ignore[attr-defined]
+        old = [k for k, f in self._last_seen.items() if f < horizon]
+        if not old:
+            return
+        self._lstm.forget(old)
+        self._evidence.forget(old)
+        for k in old:
+            self._last_seen.pop(k, None)
+            self._label.pop(k, None)
+        self._kin.forget_older_than(self._steps - self.params.forget_after_frames)  # type: ignore[attr-defined]

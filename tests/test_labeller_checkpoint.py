@@ -1,0 +1,72 @@
+"""Checkpoint round trip (weights_only), errors, deterministic training, incremental == batch LSTM."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from qtm_live.errors import ConfigError
+from qtm_live.labeller.checkpoint import load_checkpoint
+from qtm_live.labeller.dataset import WindowSet
+from qtm_live.labeller.model import IncrementalLSTM, LabellerNet, ModelConfig
+from qtm_live.labeller.train import TrainSettings, train
+from tests.test_labeller_stage import tiny_checkpoint
+
+
+def test_round_trip_is_exact(tmp_path):
+    ck = tiny_checkpoint(3)
+    ck.save(tmp_path / "c.pt")
+    back = load_checkpoint(tmp_path / "c.pt")
+    assert back.cfg == ck.cfg and back.labels == ck.labels and back.record == ck.record
+    for k, v in ck.net.state_dict().items():
+        assert torch.equal(v, back.net.state_dict()[k])
+    assert back.normaliser == ck.normaliser
+
+
+def test_bad_files_fail_with_one_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="cannot be read"):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"format": "other"}, tmp_path / "other.pt")
+    with pytest.raises(ConfigError, match="not a qtm-live-labeller"):
+        load_checkpoint(tmp_path / "other.pt")
+
+
+def test_incremental_stepping_equals_running_the_window():
+    torch.manual_seed(0)
+    cfg = ModelConfig(n_inputs=7, n_classes=4, hidden=6, layers=2, dropout=0.0, fc=5, k=1, window=10)
+    net = LabellerNet(cfg).eval()
+    x = torch.randn(1, 5, 7)
+    with torch.no_grad():
+        full = torch.softmax(net(x)[0], dim=-1)[0].numpy()
+    inc = IncrementalLSTM(net)
+    for t in range(5):
+        p = inc.step(np.array([42]), x[0, t : t + 1].numpy())
+        np.testing.assert_allclose(p[0], full[t], atol=1e-5)
+
+
+def _toy_windows(seed):
+    rng = np.random.default_rng(seed)
+    n = 400
+    labels = rng.integers(0, 3, n)
+    feats = (np.eye(3)[labels] + rng.normal(0, 0.3, (n, 3))).astype(np.float16)
+    spans = np.array([[i, i + 20] for i in range(0, n, 20)])
+    # one label per span, as for a tracklet
+    for s, e in spans:
+        labels[s:e] = labels[s]
+        feats[s:e] = (np.eye(3)[labels[s]] + rng.normal(0, 0.3, (e - s, 3))).astype(np.float16)
+    return WindowSet(feats, labels, spans, 3)
+
+
+def test_training_learns_and_is_deterministic_under_a_seed():
+    cfg = ModelConfig(n_inputs=3, n_classes=3, hidden=8, layers=1, dropout=0.0, fc=8, k=1, window=10)
+    st = TrainSettings(seed=4, batch=16, steps_per_epoch=20, max_epochs=3, lr=0.03, progress=False, val_windows=40)
+    a = train(_toy_windows(0), _toy_windows(1), cfg, st)
+    b = train(_toy_windows(0), _toy_windows(1), cfg, st)
+    assert a.history == b.history
+    assert a.history[-1]["val_acc"] > 0.8
+    for k, v in a.net.state_dict().items():
+        assert torch.equal(v, b.net.state_dict()[k])
