@@ -55,11 +55,12 @@ def run_take(sc: scenarios.Scenario, ms, upstream: list[str]) -> tuple[scoring.P
     return scoring.score(outs, sc.point_truth, sc.pelvis_true, roles, pelvis.ref, sc.rate), np.array(cost)
 
 
-def takes(quick: bool, ms):
+def takes(quick: bool, ms, which: str = "default"):
+    from qtm_live.synth import sets
     from qtm_live.synth.corrupt import corrupt_recording
-    from qtm_live.synth.sets import DEFAULT_SET
 
-    specs = DEFAULT_SET[:3] if quick else DEFAULT_SET
+    chosen = sets.DEFAULT_SET if which == "default" else sets.HELDOUT_SET
+    specs = chosen[:3] if quick else chosen
     for spec in specs:
         yield scenarios.from_synth(spec.generate(), ms, spec.name)
     for name in REAL:
@@ -104,6 +105,7 @@ def time_frames(frames, ms) -> tuple[np.ndarray, np.ndarray]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 synthetic takes and one corruption per real take")
+    ap.add_argument("--set", default="default", choices=("default", "heldout"), help="synthetic take set")
     ap.add_argument("--upstream", default="", help="comma-separated stages to run before pelvis (e.g. stitch)")
     args = ap.parse_args(argv)
     ms = load_markerset()
@@ -112,7 +114,7 @@ def main(argv=None) -> int:
           f"{'heading<5':>9s} {'body<5':>7s} {'cost med/p99 ms':>16s}")
     totals = {k: 0 for k in ("cases", "found", "rep", "right", "false", "frames", "al", "h", "b")}
     worst = {"found": 1.0, "right": 1.0, "false": 0.0, "h": 1.0, "b": 1.0}
-    for sc in takes(args.quick, ms):
+    for sc in takes(args.quick, ms, args.set):
         s, cost = run_take(sc, ms, upstream)
         found = f"{s.cases_found}/{s.cases} {100 * s.found_rate:5.1f}%" if s.cases else "0/0"
         print(f"{sc.name:34s} {s.frames:6d} {found:>12s} {100 * s.labels_right_rate:9.2f}% "

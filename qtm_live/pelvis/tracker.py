@@ -48,6 +48,7 @@ class TrackerConfig:
     reacquire_mm: float = 40.0
     template_cap_mm: float = 120.0
     template_gate_mm: float = 80.0
+    template_strong_mm: float = 40.0
     template_scale_mm: float = 20.0
     translation_scale_mm: float = 30.0
     translation_max_gap_frames: int = 100
@@ -397,12 +398,23 @@ class PelvisTracker:
         ok = score <= self.cfg.template_gate_mm * self.ref.scale * size and decoy <= self.cfg.decoy_margin_mm * self.ref.scale
         return ok, delta, score, decoy
 
-    def _candidates(self, slots: np.ndarray) -> list[Triangle]:
+    def _candidates(self, slots: np.ndarray) -> list[tuple[Triangle, bool]]:
+        """Triangles passing algorithm 4, each with whether it passed the majority-axis checks
+        of algorithm 5 (True when those are switched off)."""
         tris = find_triangles(self.window, slots[slots >= 0], self.ref, self.tol, self.cfg.min_common_frames,
                               size_range=self.cfg.size_range)
-        if self.cfg.use_majority_axis:
-            tris = [t for t in tris if majority_axis_ok(self.window, t, self.tol, self.cfg.majority_axis_max_points)[0]]
-        return tris
+        if not self.cfg.use_majority_axis:
+            return [(t, True) for t in tris]
+        return [(t, majority_axis_ok(self.window, t, self.tol, self.cfg.majority_axis_max_points)[0]) for t in tris]
+
+    def _fits(self, pos: np.ndarray, idx: list[int], size: float, axis_ok: bool) -> tuple[bool, float, float]:
+        """The body test of a candidate: the template gate and decoy test, and the majority-axis
+        verdict, which a body template fitting closely overrides (the thesis's axis rules assume
+        its actions: arms overhead in a glide shift the centroid past 14.5 cm)."""
+        ok, delta, score, _ = self._body_fit(pos, idx, size)
+        if ok and not axis_ok:
+            ok = score <= self.cfg.template_strong_mm * self.ref.scale * size
+        return ok, delta, score
 
     def _search(self, slots, pos, keys, points, measured, labels, label_index) -> list[int]:
         tris = self._candidates(slots)
@@ -411,14 +423,14 @@ class PelvisTracker:
         slot_to_idx = {int(s): i for i, s in enumerate(slots.tolist()) if s >= 0}
         if self.has_identity and measured > 0:
             # Complete the tracked markers from a candidate holding them in the same roles.
-            for tri in tris:
+            for tri, axis_ok in tris:
                 idx = [slot_to_idx[s] for s in tri.slots]
                 for order in ((0, 1, 2), (0, 2, 1)):
                     cand = [idx[order[0]], idx[order[1]], idx[order[2]]]
                     if all(points[i] < 0 or points[i] == cand[i] for i in range(3)):
                         if any(self._is_banned(int(keys[c])) for c in cand):
                             continue
-                        if not self._body_fit(pos, cand, self.size)[0]:
+                        if not self._fits(pos, cand, self.size, axis_ok)[0]:
                             continue
                         for i in range(3):
                             if points[i] < 0:
@@ -431,9 +443,9 @@ class PelvisTracker:
             return points
         # Nothing tracked: start an identity from the best candidate that fits a body.
         best = None
-        for tri in tris[:8]:
+        for tri, axis_ok in tris[:8]:
             idx = [slot_to_idx[s] for s in tri.slots]
-            ok, delta, score, _ = self._body_fit(pos, idx, tri.size)
+            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok)
             if not ok:
                 continue  # no body around it, or the apex is more likely STOM than SPINE
             total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale * tri.size)

@@ -65,6 +65,9 @@ class PelvisParams(StageParams):
     # Side evidence and the body-template gate (mm, for the marker-set-sized subject).
     template_cap_mm: float = Field(120.0, gt=0)
     template_gate_mm: float = Field(80.0, gt=0)
+    # A candidate failing the majority-axis checks is still taken when the body template fits
+    # this closely (mean distance, mm): the axis rules assume the thesis's actions.
+    template_strong_mm: float = Field(40.0, ge=0)
     template_scale_mm: float = Field(20.0, gt=0)
     translation_scale_mm: float = Field(30.0, gt=0)
     translation_max_gap_s: float = Field(1.0, ge=0)
@@ -108,6 +111,7 @@ class PelvisStage(Stage):
             reacquire_mm=p.reacquire_mm,
             template_cap_mm=p.template_cap_mm,
             template_gate_mm=p.template_gate_mm,
+            template_strong_mm=p.template_strong_mm,
             template_scale_mm=p.template_scale_mm,
             translation_scale_mm=p.translation_scale_mm,
             translation_max_gap_frames=round(p.translation_max_gap_s * rate),
