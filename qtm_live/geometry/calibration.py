@@ -32,7 +32,7 @@ def _cached(ms_json: str, height_mm: float, rate: float) -> Recording:
 
     ms = MarkerSet.model_validate_json(ms_json)
 
-    acts = [a for a in actions() if not a.startswith("to_")]  # transitions need a context
+    acts = actions()  # every action, transitions included: they bend the trunk most
     height = float(min(2000.0, max(1500.0, height_mm)))
     take = generate_take(acts, [SECONDS_PER_ACTION] * len(acts), SEED, height_mm=height, rate=rate,
                          noise=NoiseConfig.off(), markerset=ms)

@@ -65,7 +65,13 @@ class Context:
         if abs(mean) > max(2 * std, PLANE_MIN_MM):
             margin = self.tol.fixed(step, f"{target} side of pelvis plane: margin (25 % of {mean:.0f} mm)", PLANE_MARGIN * abs(mean), "mm")
         if self.tol._adaptive:
+            # How far from the plane, too: a hand swinging past the hip meets the hip's
+            # distances, not its place by the pelvis plane. Far from the plane (the trunk, the
+            # head, the shanks) trunk and hip flexion move a marker along the normal in
+            # proportion to its distance: a quarter of it is allowed on top of the trial's spread.
             tol = self.tol.distance(step, f"{target} distance from pelvis plane", None, std)
+            if abs(mean) > PLANE_FAR_MM:
+                tol += PLANE_MARGIN * abs(mean)
         if margin is None and tol is None:
             return None
         return PlaneCheck("SPINE", "LWAIST", "RWAIST", mean, margin, tol)
@@ -117,5 +123,6 @@ class Context:
 MAX_ANCHORS = 3
 ANCHOR_MARKERS = ("SPINE", "LWAIST", "RWAIST")
 PLANE_MIN_MM = 40.0
+PLANE_FAR_MM = 200.0
 PLANE_MARGIN = 0.25
 ANCHOR_MAX_STD_MM = 20.0  # only near-rigid relations make good anchors
