@@ -137,6 +137,18 @@ def main() -> int:
                 print(line(f"{name[:24]} seed {seed}", s, secs, tk.raw.n_frames))
         if accs:
             print(f"   mean {np.mean(accs):.2f}%  worst take {np.min(accs):.2f}%")
+    if not args.quick:
+        from qtm_live.synth.sets import HELDOUT_SET
+
+        print("== held-out synthetic set (not looked at while building the chain), pelvis from stage, no calibration")
+        accs = []
+        for spec in HELDOUT_SET:
+            tk = spec.generate()
+            result, secs = run_clean(tk.raw, ms, None, False, tmp, tk.truth)
+            s = score(result, tk.raw, tk.truth, tk.motion.markers if tk.motion is not None else None, ms)
+            accs.append(s["acc"])
+            print(line(spec.name, s, secs, tk.raw.n_frames))
+        print(f"   mean {np.mean(accs):.2f}%  worst take {np.min(accs):.2f}%")
     print("== stress: real takes broken by geometry.fragment (tracklets of ~0.6 s, gaps to 15 frames, ghosts 15-40 mm"
           " off a marker, strays), pelvis from stage, calibration: the labelled take; and without a calibration")
     from qtm_live.geometry.fragment import fragment
