@@ -4,8 +4,10 @@ Near outliers survive the norm test because they sit close to the body; they bet
 themselves by moving in a way no body part can. Each trajectory keeps running means of its
 speed, acceleration and jerk magnitudes (finite differences of its last four consecutive
 positions); in every frame the trajectories whose mean is beyond mean + `n_sd` SD of the
-frame's trajectories (repeated on the rest, as in 4.3.2.4) and beyond a biomechanical floor
-are abnormal.
+frame's established trajectories (those past the fill guard; all of them when there are too
+few; repeated on the rest, as in 4.3.2.4) and beyond a biomechanical floor are abnormal.
+Taking the profile over the established trajectories matters: among n points one outlier can
+never be more than (n - 1) / sqrt(n) SD from their mean, under 3 SD for n <= 10.
 
 The fill-level guard (4.3.2.3): a passive marker's short tracklet can look like noise, so only
 trajectories with a fill level below `fill_level` (thesis: 1 %) may be flagged. Live, fill
@@ -82,9 +84,10 @@ class CleanMotion(Stage):
         cnt = counts[rows]
         with np.errstate(invalid="ignore", divide="ignore"):
             means = np.where(cnt > 0, sums[rows] / np.maximum(cnt, 1), np.nan)
-        eligible = (t["count"][rows] < self._fill_frames) & ~t["abnormal"][rows]
+        young = t["count"][rows] < self._fill_frames
+        eligible = young & ~t["abnormal"][rows]
         if eligible.any():
-            newly, why = self._abnormal(means)
+            newly, why = self._abnormal(means, ~young)
             newly &= eligible
             if newly.any():
                 t["abnormal"][rows[newly]] = True
@@ -98,25 +101,28 @@ class CleanMotion(Stage):
         reasons = [f"abnormal {_NAMES[w]}" for w in t["why"][rows[bad]].tolist()]
         return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[flagged], reasons))
 
-    def _abnormal(self, means: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per trajectory: abnormal in any profile (repeated SD test), and which profile."""
+    def _abnormal(self, means: np.ndarray, established: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per trajectory: abnormal in any profile (repeated SD test), and which profile.
+        The three profiles are tested at once (columns of `means`)."""
         p: CleanMotionParams = self.params  # type: ignore[assignment]
-        n = means.shape[0]
-        out = np.zeros(n, bool)
-        why = np.full(n, -1, np.int8)
-        for k in range(3):
-            x = means[:, k]
-            valid = np.isfinite(x)
-            flagged = np.zeros(n, bool)
-            for _ in range(p.max_iter):
-                rest = x[valid & ~flagged]
-                if rest.size < p.min_population:
-                    break
-                limit = max(rest.mean() + p.n_sd * rest.std(), self._floors[k])
-                new = valid & ~flagged & (x > limit)
-                if not new.any():
-                    break
-                flagged |= new
-            why[flagged & ~out] = k
-            out |= flagged
+        valid = np.isfinite(means)
+        x = np.where(valid, means, 0.0)
+        flagged = np.zeros(means.shape, bool)
+        base = valid & established[:, None]
+        profile = np.where((base.sum(0) >= p.min_population)[None, :], base, valid)
+        for _ in range(p.max_iter):
+            rest = profile & ~flagged
+            cnt = rest.sum(0)
+            if (cnt < p.min_population).all():
+                break
+            c = np.maximum(cnt, 1)
+            mu = np.where(rest, x, 0.0).sum(0) / c
+            sd = np.sqrt(np.where(rest, (x - mu) ** 2, 0.0).sum(0) / c)
+            limit = np.maximum(mu + p.n_sd * sd, self._floors)
+            new = valid & ~flagged & (x > limit) & (cnt >= p.min_population)
+            if not new.any():
+                break
+            flagged |= new
+        out = flagged.any(1)
+        why = np.where(out, np.argmax(flagged, axis=1), -1).astype(np.int8)
         return out, why

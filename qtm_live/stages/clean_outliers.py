@@ -5,9 +5,12 @@ frame's profile: beyond mean + `n_sd` SD (thesis: 3) is abnormal, and the test i
 what remains until nothing more is found (the thesis's repetitive anomaly detection), at most
 `max_iter` times. The thesis measures norms from the lab origin (`reference: origin`); the
 default here measures them from the body (the median of the long-lived points, which are
-mostly markers), so the test does not weaken as the swimmer travels down the pool. A point is
-flagged only if it is also farther than `min_distance_mm` from the reference, a floor no
-marker of the body reaches (hands in streamline are about 1.3 m from the pelvis).
+mostly markers), so the test does not weaken as the swimmer travels down the pool. The
+profile's mean and SD are taken over the long-lived points when there are enough of them:
+with several far outliers in one frame, an SD taken over all points is inflated by them and
+hides every one (masking). A point is flagged only if it is also farther than
+`min_distance_mm` from the reference, a floor no marker of the body reaches (hands in
+streamline are about 1.3 m from the pelvis).
 Runs after clean_static: extraneous clusters hide far outliers from the SD rule (4.3.2.2).
 """
 
@@ -70,8 +73,10 @@ class CleanOutliers(Stage):
             return frame
         d = np.sqrt(((pos - self._reference(pos, age)) ** 2).sum(1))
         out = np.zeros(idx.size, bool)
+        old = age >= p.min_age_frames
+        profile = old if old.sum() >= p.min_points else np.ones(idx.size, bool)
         for _ in range(p.max_iter):
-            rest = d[~out]
+            rest = d[profile & ~out]
             if rest.size < p.min_points:
                 break
             limit = rest.mean() + p.n_sd * rest.std()

@@ -44,7 +44,9 @@ class CleanOverlap(Stage):
         if usable.size < 2:
             return frame
         pos = frame.positions[usable].astype(np.float64)
-        d2 = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(-1)
+        pos -= pos.mean(0)  # centred: the expansion below loses no precision
+        sq = (pos * pos).sum(1)
+        d2 = sq[:, None] + sq[None, :] - 2.0 * (pos @ pos.T)  # one matmul, no (n, n, 3) temporary
         close = d2 < self.params.min_distance_mm**2  # type: ignore[attr-defined]
         np.fill_diagonal(close, False)
         involved = np.flatnonzero(close.any(axis=1))

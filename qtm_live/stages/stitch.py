@@ -41,7 +41,10 @@ from qtm_live.stitching.types import Join, Loss, Track, TrackRevision
 
 
 class StitchParams(StageParams):
-    max_gap_s: float = Field(default=1.5, gt=0, description="give a lost marker up after this long")
+    max_gap_s: float = Field(default=3.0, gt=0, description="give a lost marker up after this long")
+    min_keep_s: float = Field(default=0.3, ge=0, description="a lost track is kept at least this long ...")
+    keep_life_factor: float = Field(default=2.0, ge=0, description="... and this many times as long as it was seen "
+                                    "(at most max_gap_s)")
     gate: float = Field(default=3.0, gt=0, description="join only within this many prediction spreads")
     min_track_frames: int = Field(default=3, ge=1, description="shorter tracks are never join targets")
     ambiguity_ratio: float = Field(default=0.0, ge=0, description="refuse a join whose runner-up is this close")
@@ -49,17 +52,27 @@ class StitchParams(StageParams):
     sigma0_mm: float = Field(default=8.0, gt=0, description="spread of a motion prediction one frame ahead")
     sigma_speed_mm_s: float = Field(default=400.0, ge=0, description="spread growth with the gap (velocity error)")
     sigma_accel_mm_s2: float = Field(default=4000.0, ge=0, description="spread growth with the gap squared")
-    max_sigma_mm: float = Field(default=400.0, gt=0, description="largest motion spread")
-    max_join_sigma_mm: float = Field(default=100.0, gt=0, description="no join on a prediction looser than this")
+    max_sigma_mm: float = Field(default=150.0, gt=0, description="largest motion spread")
+    max_join_sigma_mm: float = Field(default=150.0, gt=0, description="no join on a prediction looser than this")
     min_spacing_mm: float = Field(default=50.0, ge=0, description="a birth or loss this close to another point "
                                   "is probably a ghost or its host: never joined")
     max_neighbour_error_mm: float = Field(default=60.0, gt=0, description="neighbours that predicted worse are unused")
+    neighbour_growth_mm_s: float = Field(default=80.0, ge=0, description="spread growth of a neighbour prediction")
+    neighbour_growth_translation_mm_s: float = Field(default=250.0, ge=0, description="... with one neighbour only")
+    min_confidence: float = Field(default=0.0, ge=0, le=1, description="refuse joins less confident than this")
+    ghost_residual_mm: float | None = Field(default=1.0, ge=0, description="refuse a birth whose residual exceeds "
+                                            "the median of the frame's established points by this much; null = off")
+    max_residual_rise_mm: float | None = Field(default=None, ge=0, description="refuse a birth whose residual is this "
+                                               "much above the lost track's (ghosts reconstruct badly); null = off")
     sigma_rigid_mm: float = Field(default=15.0, gt=0, description="spread of a rigid-segment prediction")
     sigma_soft_mm: float = Field(default=35.0, gt=0, description="spread on a non-rigid segment (thorax)")
     verify_s: float = Field(default=0.5, ge=0, description="a join can be revised for this long")
     verify_bad_frames: int = Field(default=3, ge=1, description="consecutive contradicting frames to revise")
     use_segments: bool = Field(default=True, description="predict from labelled segment neighbours")
     use_neighbours: bool = Field(default=True, description="predict from tracks that moved rigidly with it")
+    neighbour_min_frames: int = Field(default=10, ge=1, description="tracks this long get neighbours at their loss")
+    max_speed_mm_s: float = Field(default=4000.0, gt=0, description="coarse reach of a lost marker before any "
+                                  "prediction is made (speed x gap + 200 mm)")
     neighbour_window_s: float = Field(default=0.5, gt=0, description="history used to choose those neighbours")
     max_neighbour_sd_mm: float = Field(default=20.0, gt=0, description="a neighbour's distance may vary this much")
     sigma_neighbour_mm: float = Field(default=6.0, gt=0, description="smallest spread of a neighbour prediction")
@@ -79,13 +92,18 @@ class Stitch(Stage):
         self.store = TrackStore(evict_after=self.max_gap + 2)
         self.store.table.add_column("conf", np.float32, (), 1.0)
         self.initiator = Initiator(p.min_track_frames)
-        self.deleter = Deleter(self.max_gap, p.min_track_frames)
+        self.deleter = Deleter(self.max_gap, p.min_track_frames, max(1, int(round(p.min_keep_s * rate))),
+                               p.keep_life_factor)
         self.associator = HungarianAssociator(p.gate, p.ambiguity_ratio, p.max_join_sigma_mm)
         self.motion = MotionPredictor(rate, p.tau_s, p.sigma0_mm, p.sigma_speed_mm_s, p.sigma_accel_mm_s2, p.max_sigma_mm)
         self.segment = SegmentPredictor(rate, p.sigma_rigid_mm, p.sigma_soft_mm)
-        self.neighbour = NeighbourPredictor(rate, max_distance_sd_mm=p.max_neighbour_sd_mm, sigma_min_mm=p.sigma_neighbour_mm)
+        self.neighbour = NeighbourPredictor(rate, max_distance_sd_mm=p.max_neighbour_sd_mm, sigma_min_mm=p.sigma_neighbour_mm,
+                                            growth_mm_s=p.neighbour_growth_mm_s,
+                                            growth_translation_mm_s=p.neighbour_growth_translation_mm_s)
         self.recent = RecentPositions(max(3, int(round(p.neighbour_window_s * rate))))
         self.store.table.add_column("slot", np.int64, (), -1)
+        self.store.table.add_column("res_sum", np.float64, (), 0.0)
+        self.store.table.add_column("res_n", np.int64, (), 0)
         self.feedback = StitchFeedback.of(self.context)
         self.feedback.clear()
         # Segment neighbours of each marker index, and whether its segment is rigid.
@@ -105,6 +123,8 @@ class Stitch(Stage):
 
     # -- helpers -------------------------------------------------------------------------
     def _labels_now(self, frame: Frame, idx: np.ndarray, tracks: np.ndarray) -> np.ndarray:
+        if len(self.feedback) == 0:
+            return frame.labels[idx].astype(np.int64)
         lab = self.feedback.labels_of(tracks)
         given = frame.labels[idx].astype(np.int64)
         return np.where(given >= 0, given, lab)
@@ -136,13 +156,15 @@ class Stitch(Stage):
         t = self.store.table
         last = int(t["last"][row])
         loss = Loss(frame=last, position=t["hist"][row, 0].astype(np.float64), velocity=self.store.velocity(row, last))
+        if t["res_n"][row] > 0:
+            loss.residual = float(t["res_sum"][row] / t["res_n"][row])
         if track.n_frames < p.min_track_frames:
             return loss  # never a join target: no need for neighbours
         prev = self._prev
         if prev is not None and prev[0] == last and p.min_spacing_mm > 0:
             d2 = ((prev[3] - loss.position) ** 2).sum(1)
             loss.crowded = bool(((d2 < p.min_spacing_mm**2) & (prev[1] != track.track_id)).any())
-        if p.use_neighbours:
+        if p.use_neighbours and track.n_frames >= p.neighbour_min_frames:
             frames, ring = self.recent.window_view()
             nb, nb_pos, err = self.neighbour.choose(track.slot, last, frames, ring, self.recent.slot_track)
             if err <= p.max_neighbour_error_mm:
@@ -193,6 +215,7 @@ class Stitch(Stage):
         track.loss = join.loss
         track.join = None
         self.store.mark_lost(track)
+        self.deleter.watch(track)
         self._joined.pop(track.track_id, None)
         new_id = -1 if new is None else new.track_id
         label = join.loss.label
@@ -214,6 +237,10 @@ class Stitch(Stage):
         ids = frame.ids[idx]
         pos = frame.positions[idx].astype(np.float64)
         rows = table.update(n, ids, frame.positions[idx])
+        res = frame.residuals[idx]
+        has_res = res >= 0
+        table["res_sum"][rows[has_res]] += res[has_res]
+        table["res_n"][rows[has_res]] += 1
         revisions: list[TrackRevision] = []
         joins_out: list[tuple[int, int, int, float]] = []
 
@@ -234,18 +261,23 @@ class Stitch(Stage):
                         continue
                     track.n_frames += int(table["count"][row])
                     track.loss = self._make_loss(track, row)
-                    store.mark_lost(track)
+                    if self.initiator.joinable(track):
+                        store.mark_lost(track)
+                        self.deleter.watch(track)
+                    else:
+                        self._delete(track)  # too short to be continued: forget it now
         # Resumptions: a lost track's own tracklet id came back after a gap.
         track_of = table["track"][rows]
         if store.lost:
-            for i in np.flatnonzero(track_of >= 0).tolist():
+            lost_ids = np.fromiter(store.lost.keys(), np.int64, len(store.lost))
+            for i in np.flatnonzero(np.isin(track_of, lost_ids)).tolist():
                 track = store.lost.get(int(track_of[i]))
                 if track is not None and track.tracklet == int(ids[i]):
                     track.n_frames -= int(table["count"][rows[i]]) - 1  # counted again at its next loss
                     store.mark_found(track)
 
         # 2. Give up lost tracks that are too old (or too short to ever be joined).
-        for track in [t for t in store.lost.values() if self.deleter.expired(t, n)]:
+        for track in self.deleter.expired(store.lost, n):
             self._delete(track)
 
         # 3. Births: trajectory ids with no track yet, joined to a lost track or new.
@@ -254,6 +286,14 @@ class Stitch(Stage):
         if births.size:
             targets = [t for t in store.lost.values()
                        if self.initiator.joinable(t) and t.loss.frame < n and not t.loss.crowded]
+            if targets:
+                # Coarse reach: no prediction for losses no birth could physically be.
+                last = np.stack([t.loss.position for t in targets])
+                dt = n - np.fromiter((t.loss.frame for t in targets), np.int64, len(targets))
+                reach = self.params.max_speed_mm_s * dt / self.context.rate + 200.0  # type: ignore[attr-defined]
+                d2 = ((pos[births, None, :] - last[None, :, :]) ** 2).sum(-1)
+                near = (d2 <= reach[None, :] ** 2).any(0)
+                targets = [t for t, k in zip(targets, near.tolist()) if k]
             bi = li = np.zeros(0, np.int64)
             conf = np.zeros(0)
             spacing = self.params.min_spacing_mm  # type: ignore[attr-defined]
@@ -268,10 +308,26 @@ class Stitch(Stage):
                 if self.params.use_segments and any(ls.neighbour_labels.size for ls in losses):  # type: ignore[attr-defined]
                     labels_now = self._labels_now(frame, idx, track_of)
                 pred, sigma = self._predict(losses, n, track_of, pos, labels_now)
-                bi, li, conf = self.associator.associate(pos[candidates], pred, sigma)
+                allowed = None
+                rise = self.params.max_residual_rise_mm  # type: ignore[attr-defined]
+                if rise is not None:
+                    r_birth = res[candidates].astype(np.float64)
+                    r_loss = np.array([ls.residual for ls in losses])
+                    known = (r_birth[:, None] >= 0) & (r_loss[None, :] >= 0)
+                    allowed = ~known | (r_birth[:, None] <= r_loss[None, :] + rise)
+                ghost_res = self.params.ghost_residual_mm  # type: ignore[attr-defined]
+                if ghost_res is not None:
+                    est = (track_of >= 0) & has_res
+                    if est.sum() >= 5:
+                        r_birth = res[candidates].astype(np.float64)
+                        plausible = ~(r_birth > np.median(res[est]) + ghost_res)
+                        allowed = plausible[:, None] if allowed is None else allowed & plausible[:, None]
+                bi, li, conf = self.associator.associate(pos[candidates], pred, sigma, allowed)
                 bi = np.searchsorted(births, candidates[bi])  # index into births
             joined = np.zeros(births.size, bool)
             for b, k, c in zip(bi.tolist(), li.tolist(), conf.tolist()):
+                if c < self.params.min_confidence:  # type: ignore[attr-defined]
+                    continue
                 track, i = targets[k], births[b]
                 tracklet = int(ids[i])
                 track.join = Join(frame=n, tracklet=tracklet, track_id=track.track_id,
@@ -323,8 +379,8 @@ class Stitch(Stage):
             if join is None or track.lost or n - join.frame > self.verify_frames:
                 self._joined.pop(tid, None)
                 continue
-            if join.loss.neighbour_labels.size == 0 or n == join.frame:
-                continue
+            if join.loss.neighbour_labels.size < 2 or n == join.frame:
+                continue  # one neighbour gives translation only: too weak to overrule a join
             if labels_now is None:
                 labels_now = self._labels_now(frame, idx, track_of)
             at = np.flatnonzero(track_of == tid)

@@ -18,19 +18,27 @@ _NO_FRAME = np.iinfo(np.int64).min // 2
 
 
 class TrajectoryTable:
-    """Rows of per-trajectory state, sorted by id.
+    """Rows of per-trajectory state, looked up by id.
 
     Columns always present: `ids`, `first` (frame number first seen), `last` (last seen),
     `count` (frames present), `hist` (K, 3) last K positions (index 0 = newest) and
     `hist_frame` (K,) their frame numbers. Stages add their own columns with `add_column`.
+    Storage grows by doubling and new ids take free rows at the end, so a frame with a new
+    id costs an argsort of the ids, not a copy of every column; `cols[name]` are views of the
+    used rows.
     """
 
-    def __init__(self, history: int = 4, evict_after: int = 200, evict_every: int = 25):
+    def __init__(self, history: int = 4, evict_after: int = 200, evict_every: int = 25, capacity: int = 64):
         self.history = int(history)
         self.evict_after = int(evict_after)
         self.evict_every = max(1, int(evict_every))
         self._specs: dict[str, tuple[Any, tuple[int, ...], Any]] = {}
+        self._store: dict[str, np.ndarray] = {}
         self.cols: dict[str, np.ndarray] = {}
+        self._m = 0
+        self._cap = int(capacity)
+        self._order = np.zeros(0, np.int64)  # rows sorted by id
+        self._sorted_ids = np.zeros(0, np.int64)
         self._frames_since_evict = 0
         self.add_column("ids", np.int64, (), 0)
         self.add_column("first", np.int64, (), 0)
@@ -42,43 +50,63 @@ class TrajectoryTable:
     # -- columns ---------------------------------------------------------------------
     def add_column(self, name: str, dtype: Any, tail: tuple[int, ...], fill: Any) -> None:
         self._specs[name] = (dtype, tail, fill)
-        self.cols[name] = np.full((0, *tail), fill, dtype=dtype)
+        self._store[name] = np.full((self._cap, *tail), fill, dtype=dtype)
+        self.cols[name] = self._store[name][: self._m]
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.cols[name]
 
     def __len__(self) -> int:
-        return int(self.cols["ids"].shape[0])
+        return self._m
+
+    def _views(self) -> None:
+        for name, arr in self._store.items():
+            self.cols[name] = arr[: self._m]
+
+    def _reindex(self) -> None:
+        ids = self._store["ids"][: self._m]
+        self._order = np.argsort(ids, kind="stable")
+        self._sorted_ids = ids[self._order]
 
     # -- lookup ----------------------------------------------------------------------
     def rows_of(self, ids: np.ndarray) -> np.ndarray:
         """Row of each id, -1 where the id is unknown."""
-        known = self.cols["ids"]
+        known = self._sorted_ids
         if known.size == 0 or ids.size == 0:
-            return np.full(ids.shape, -1, np.int64)
-        pos = np.searchsorted(known, ids)
-        pos_c = np.minimum(pos, known.size - 1)
-        return np.where(known[pos_c] == ids, pos_c, -1)
+            return np.full(np.shape(ids), -1, np.int64)
+        pos = np.minimum(np.searchsorted(known, ids), known.size - 1)
+        return np.where(known[pos] == ids, self._order[pos], -1)
 
     def _insert(self, new_ids: np.ndarray, frame_number: int) -> None:
         n_new = new_ids.size
-        for name, (dtype, tail, fill) in self._specs.items():
-            add = np.full((n_new, *tail), fill, dtype=dtype)
-            self.cols[name] = np.concatenate([self.cols[name], add])
-        m = len(self)
-        self.cols["ids"][m - n_new :] = new_ids
-        self.cols["first"][m - n_new :] = frame_number
-        order = np.argsort(self.cols["ids"], kind="stable")
-        for name in self._specs:
-            self.cols[name] = self.cols[name][order]
+        need = self._m + n_new
+        if need > self._cap:
+            cap = max(need, 2 * self._cap)
+            for name, (dtype, tail, fill) in self._specs.items():
+                grown = np.full((cap, *tail), fill, dtype=dtype)
+                grown[: self._m] = self._store[name][: self._m]
+                self._store[name] = grown
+            self._cap = cap
+        for name, (_dtype, _tail, fill) in self._specs.items():
+            self._store[name][self._m : need] = fill
+        self._store["ids"][self._m : need] = new_ids
+        self._store["first"][self._m : need] = frame_number
+        self._m = need
+        self._views()
+        self._reindex()
 
     def evict(self, frame_number: int) -> np.ndarray:
         """Drop rows not seen for `evict_after` frames; returns the evicted ids."""
         keep = self.cols["last"] >= frame_number - self.evict_after
         gone = self.cols["ids"][~keep]
         if gone.size:
+            k = int(keep.sum())
             for name in self._specs:
-                self.cols[name] = self.cols[name][keep]
+                arr = self._store[name]
+                arr[:k] = arr[: self._m][keep]
+            self._m = k
+            self._views()
+            self._reindex()
         return gone
 
     def update(self, frame_number: int, ids: np.ndarray, positions: np.ndarray) -> np.ndarray:

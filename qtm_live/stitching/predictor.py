@@ -68,6 +68,42 @@ def rigid_transform(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.nd
     return r, cd - r @ cs
 
 
+def rigid_transform_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`rigid_transform` for one source set (k, 3) and many targets (m, k, 3) at once:
+    rotations (m, 3, 3) and translations (m, 3)."""
+    m, k = dst.shape[0], src.shape[0]
+    cs, cd = src.mean(0), dst.mean(1)
+    eye = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
+    if k == 1:
+        return eye, cd - cs
+    a, b = src - cs, dst - cd[:, None, :]
+    if k == 2:
+        u = a[1] - a[0]
+        w = b[:, 1] - b[:, 0]
+        u = u / max(np.linalg.norm(u), 1e-9)
+        w = w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-9)
+        axis = np.cross(u[None, :], w)
+        s_ = np.linalg.norm(axis, axis=1)
+        c = w @ u
+        kk = axis / np.maximum(s_, 1e-12)[:, None]
+        kx = np.zeros((m, 3, 3))
+        kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -kk[:, 2], kk[:, 1], -kk[:, 0]
+        kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = kk[:, 2], -kk[:, 1], kk[:, 0]
+        r = eye + s_[:, None, None] * kx + (1 - c)[:, None, None] * (kx @ kx)
+        flip = s_ < 1e-9
+        if flip.any():
+            r[flip] = np.where((c[flip] > 0)[:, None, None], np.eye(3), -np.eye(3))
+        return r, cd - r @ cs
+    h = np.einsum("ki,mkj->mij", a, b)
+    u_, _, vt = np.linalg.svd(h)
+    v = np.transpose(vt, (0, 2, 1))
+    d = np.sign(np.linalg.det(v @ np.transpose(u_, (0, 2, 1))))
+    dm = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
+    dm[:, 2, 2] = d
+    r = v @ dm @ np.transpose(u_, (0, 2, 1))
+    return r, cd - r @ cs
+
+
 class SegmentPredictor:
     """Predicts a lost marker from its segment neighbours visible now and at the loss."""
 
@@ -111,7 +147,8 @@ class NeighbourPredictor:
     """
 
     def __init__(self, rate: float, max_neighbours: int = 3, min_common: int = 10, max_distance_sd_mm: float = 20.0,
-                 sigma_min_mm: float = 6.0, error_gain: float = 1.5, growth_mm_s: float = 30.0, n_check: int = 6):
+                 sigma_min_mm: float = 6.0, error_gain: float = 1.5, growth_mm_s: float = 80.0,
+                 growth_translation_mm_s: float = 250.0, n_check: int = 5):
         self.rate = rate
         self.max_neighbours = max_neighbours
         self.min_common = min_common
@@ -119,6 +156,8 @@ class NeighbourPredictor:
         self.sigma_min = sigma_min_mm
         self.gain = error_gain
         self.growth = growth_mm_s
+        # One neighbour gives translation only: an unseen rotation makes the error grow faster.
+        self.growth_translation = growth_translation_mm_s
         self.n_check = n_check
 
     def choose(self, slot: int, last_frame: int, frames: np.ndarray, ring: np.ndarray, slot_track: np.ndarray
@@ -130,16 +169,24 @@ class NeighbourPredictor:
             return none
         t0 = int(at[0])
         own = ring[:, slot]  # (W, 3)
-        rel = ring - own[:, None, :]
-        dist = np.sqrt((rel**2).sum(-1))  # (W, S), NaN where either is missing
-        ok = np.isfinite(dist)
-        ok[:, slot] = False
-        common = ok.sum(0)
-        cand = np.flatnonzero((common >= self.min_common) & ok[t0] & (slot_track >= 0))
-        if cand.size == 0:
+        # Only tracks seen in the loss frame can carry the marker: look at those alone.
+        present = np.flatnonzero(np.isfinite(ring[t0, :, 0]) & (slot_track >= 0))
+        present = present[present != slot]
+        if present.size == 0:
             return none
-        d = np.where(ok[:, cand], dist[:, cand], np.nan)
-        sd = np.nanstd(d, axis=0)
+        sub = ring[:, present]  # (W, P, 3)
+        dist = np.sqrt(((sub - own[:, None, :]) ** 2).sum(-1))  # NaN where either is missing
+        ok = np.isfinite(dist)
+        common = ok.sum(0)
+        enough = common >= self.min_common
+        if not enough.any():
+            return none
+        d = dist[:, enough]
+        cnt = common[enough]
+        mean = np.where(ok[:, enough], d, 0.0).sum(0) / cnt
+        var = np.where(ok[:, enough], (d - mean) ** 2, 0.0).sum(0) / cnt
+        sd = np.sqrt(var)
+        cand = present[enough]
         keep = sd <= self.max_sd
         cand, sd = cand[keep], sd[keep]
         if cand.size == 0:
@@ -157,15 +204,9 @@ class NeighbourPredictor:
             if both.size == 0:
                 break
             pick = both[np.linspace(0, both.size - 1, min(self.n_check, both.size)).astype(int)]
-            if k == 1:
-                pred = own[t0][None, :] + (ring[pick, nb[0]] - src[0][None, :])
-                errs = np.linalg.norm(pred - own[pick], axis=1)
-            else:
-                errs = []
-                for w in pick.tolist():
-                    r, t = rigid_transform(src, ring[w, nb])
-                    errs.append(np.linalg.norm(r @ own[t0] + t - own[w]))
-            err = float(np.sqrt(np.mean(np.square(errs))))
+            r, t = rigid_transform_batch(src, ring[pick][:, nb])
+            pred = r @ own[t0] + t
+            err = float(np.sqrt(np.mean(((pred - own[pick]) ** 2).sum(1))))
             if err < best[2]:
                 best = (slot_track[nb].copy(), src.copy(), err)
         return best
@@ -184,5 +225,6 @@ class NeighbourPredictor:
         sigma = self.sigma_min + self.gain * val_error
         if hit.sum() < nb_tracks.size:
             sigma *= 2.0  # fewer neighbours than validated with
-        sigma += self.growth * dt_frames / self.rate
+        growth = self.growth_translation if hit.sum() == 1 else self.growth
+        sigma += growth * dt_frames / self.rate
         return r @ position + t, float(sigma)

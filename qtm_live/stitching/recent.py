@@ -49,6 +49,6 @@ class RecentPositions:
         self.ring[r, slots[ok]] = positions[ok]
 
     def window_view(self) -> tuple[np.ndarray, np.ndarray]:
-        """(W,) frame numbers and (W, slots, 3) positions, oldest row first."""
-        order = np.argsort(self.frames, kind="stable")
-        return self.frames[order], self.ring[order]
+        """(W,) frame numbers and (W, slots, 3) positions, in ring order (not by time: the
+        users need which rows are which frame, not their order). No copy."""
+        return self.frames, self.ring

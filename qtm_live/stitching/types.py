@@ -29,6 +29,7 @@ class Loss:
     nb_tracks: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     nb_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     val_error: float = float("inf")
+    residual: float = -1.0  # mean residual of its last tracklet (mm), -1 unknown
     crowded: bool = False  # another point was within the minimum marker spacing: a ghost's world
 
 
