@@ -31,6 +31,7 @@ SUITE: dict[str, tuple[list[str], list[str]]] = {
     "bench_labeller.py": (["--quick"], []),
     "bench_geometry.py": (["--quick"], []),
     "bench_fanout.py": (["--quick"], []),
+    "bench_redis.py": (["--quick"], []),
     "bench_e2e.py": (["--quick"], ["--seconds", "60"]),
     "bench_longrun.py": (["--quick"], []),
 }
