@@ -81,19 +81,23 @@ class FrameChain:
                 step.append(LiveTarget(ix[t], checks, mean, p.k_std * std + p.distance_base_mm + (0.0 if varied else abs(mean) * 0.5)))
             self.steps.append(step)
 
-    def label(self, positions: np.ndarray, usable: np.ndarray, pelvis_points: list[int]) -> np.ndarray:
-        """Labels (n,) int16 for one frame given the pelvis point indices (-1 absent); without
-        the whole pelvis nothing else can be placed."""
+    def label(self, positions: np.ndarray, usable: np.ndarray, pelvis_points: list[int],
+              pelvis_positions: np.ndarray | None = None) -> np.ndarray:
+        """Labels (n,) int16 for one frame given the pelvis point indices (-1 absent) and,
+        for the absent ones, the pelvis stage's carried positions (3, 3); without the whole
+        pelvis nothing else can be placed."""
         n = positions.shape[0]
         out = np.full(n, -1, dtype=np.int16)
         known = np.full((self.n_markers, 3), np.nan)
         free = usable.copy()
-        for m, p in zip(self.pelvis, pelvis_points):
+        for j, (m, p) in enumerate(zip(self.pelvis, pelvis_points)):
             if p >= 0:
                 out[p] = m
                 known[m] = positions[p]
                 free[p] = False
-        if any(p < 0 for p in pelvis_points):
+            elif pelvis_positions is not None:
+                known[m] = pelvis_positions[j]
+        if np.isnan(known[self.pelvis, 0]).any():
             return out
         sp, lw, rw = known[self.pelvis[0]], known[self.pelvis[1]], known[self.pelvis[2]]
         normal = np.cross(lw - sp, rw - sp)

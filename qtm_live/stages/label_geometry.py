@@ -7,7 +7,8 @@ two labellers differ (one labels and the other does not, or they give different 
 their share of the usable points, so the runtime's stats can publish a disagreement rate.
 
 Each frame runs the chain of section 4.3.3 on the frame's own distances (qtm_live.geometry.live)
-from the pelvis the pelvis stage found (`meta["pelvis"]["points"]`); the answers are smoothed
+from the pelvis the pelvis stage found (`meta["pelvis"]["points"]`, and its carried
+`positions` for pelvis markers hidden this frame); the answers are smoothed
 by decaying votes per identity (stitched track id, else trajectory id), so one odd frame does
 not flip a label. Identities unseen for `forget_s` are dropped (bounded memory). The reference is
 the context's calibration trial, else the synthetic swimmer's range of motion (or the T-pose).
@@ -85,7 +86,9 @@ class GeometryLabelStage(Stage):
             pts = [-1, -1, -1]
         if not self._sized and all(i >= 0 for i in pts):
             self._size_subject(frame.positions.astype(np.float64), pts)
-        now = self.chain.label(frame.positions.astype(np.float64), usable, pts)
+        carried = pel.get("positions")
+        carried = None if carried is None else np.asarray(carried, dtype=np.float64).reshape(3, 3)
+        now = self.chain.label(frame.positions.astype(np.float64), usable, pts, carried)
         keys = np.where(frame.track_ids >= 0, 2 * frame.track_ids, 2 * frame.ids + 1)
         out = np.full(frame.n, -1, dtype=np.int16)
         strength = np.zeros(frame.n)
