@@ -165,3 +165,23 @@ def test_swapped_waists_are_put_back_and_recorded():
     assert (lab.owner[60:, IX["LWAIST"]] == 1).all()
     d = lab.log.of_kind("ambiguous_side")
     assert len(d) == 1 and d[0].step == "pelvis" and d[0].first_frame == 0 and d[0].last_frame == 59
+
+
+def test_labelled_frames_carry_reconstructed_status():
+    from qtm_live.frame import Status
+    from qtm_live.geometry.offline import labelled_frames
+
+    rng = np.random.default_rng(5)
+    body = body_motion(rng)
+    keep = [i for i in range(MS.n_markers) if MS.labels[i] != "RANKLE"]
+    rec = raw_from([body[:, i] for i in keep])
+    po = pelvis_owner(N_FRAMES, tuple(keep.index(IX[n]) for n in ("SPINE", "LWAIST", "RWAIST")))
+    r = label_take(rec, MS, pelvis_owner=po, reference="tpose")
+    frames = list(labelled_frames(r, rec))
+    assert len(frames) == N_FRAMES
+    f = frames[10]
+    rec_pts = f.status == Status.RECONSTRUCTED
+    assert rec_pts.sum() == 1 and f.labels[rec_pts][0] == IX["RANKLE"] and f.ids[rec_pts][0] == -1
+    assert (f.status[~rec_pts] == Status.MEASURED).all()
+    # Every measured marker kept its own label.
+    np.testing.assert_array_equal(f.labels[~rec_pts], np.array(keep, dtype=np.int16))

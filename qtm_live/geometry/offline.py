@@ -112,6 +112,34 @@ def _reference(lab: Labelling, ms: MarkerSet, calibration: Recording | None, mod
     return ref
 
 
+def labelled_frames(result: CleanResult, source: Recording):
+    """The labelled take as Frames (for replay or publishing): each frame's raw points with our
+    labels (noise unlabelled and flagged NOT_A_MARKER), plus one point per reconstructed marker
+    with status RECONSTRUCTED and trajectory id -1 (it was never measured)."""
+    from qtm_live.frame import Flag, Frame, Status
+
+    lab = result.labelling
+    sl = result.sample_labels
+    present = source.present
+    period_us = 1e6 / source.rate
+    for f in range(source.n_frames):
+        cols = np.flatnonzero(present[f])
+        labels = sl[f, cols].astype(np.int16)
+        rec_m = np.flatnonzero(~np.isnan(lab.reconstructed[f, :, 0]) & (lab.owner[f] < 0))
+        n_rec = rec_m.size
+        yield Frame(
+            number=source.first_frame + f,
+            timestamp_us=round(f * period_us),
+            positions=np.concatenate([source.positions[f, cols], lab.reconstructed[f, rec_m]]),
+            ids=np.concatenate([cols, np.full(n_rec, -1)]),
+            residuals=np.concatenate([source.residuals[f, cols], np.zeros(n_rec)]),
+            flags=np.concatenate([np.where(labels < 0, int(Flag.NOT_A_MARKER), 0), np.zeros(n_rec)]),
+            labels=np.concatenate([labels, rec_m.astype(np.int16)]),
+            confidences=np.concatenate([np.where(labels >= 0, 1.0, 0.0), np.full(n_rec, 0.5)]),
+            status=np.concatenate([np.full(cols.size, int(Status.MEASURED)), np.full(n_rec, int(Status.RECONSTRUCTED))]),
+        )
+
+
 def pelvis_owner_from_labels(point_label: np.ndarray, present: np.ndarray, ms: MarkerSet) -> np.ndarray:
     """(frames, 3) tracklet per pelvis marker per frame from per-tracklet labels (e.g. truth, or a
     vote over a live pelvis stage's per-frame output). Two tracklets in one frame: the longer."""
