@@ -44,6 +44,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputFileError(f"{raw_path}: the take has no frames")
     cal = read_c3d(args.calibration) if args.calibration else None
     pelvis, src = pelvis_source.detect(rec, ms, cal)
+    if not (pelvis >= 0).any():
+        raise InputFileError(
+            f"{raw_path}: no pelvis (SPINE, LWAIST, RWAIST triangle) found in any of {rec.n_frames} frames; "
+            "is this a take of the marker set? A calibration trial of the subject (--calibration) may help"
+        )
     result = label_take(rec, ms, calibration=cal, pelvis_owner=pelvis, pelvis_source=src, reference=args.reference)
     write_c3d(out, result.to_recording(rec))
     if args.report:
