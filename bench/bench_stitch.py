@@ -34,11 +34,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from qtm_live.c3dio import Recording, read_c3d, recording_frames  # noqa: E402
-from qtm_live.frame import Flag, Frame  # noqa: E402
-from qtm_live.stages.base import StageContext, build_stage  # noqa: E402
-from qtm_live.stitching.evaluate import Score, score  # noqa: E402
-from qtm_live.stitching.feedback import StitchFeedback  # noqa: E402
+from qtm_live.c3dio import Recording, read_c3d, recording_frames
+from qtm_live.frame import Flag, Frame
+from qtm_live.stages.base import StageContext, build_stage
+from qtm_live.stitching.evaluate import Score, score
+from qtm_live.stitching.feedback import StitchFeedback
 
 CLEANING = ["clean_invalid", "track", "clean_overlap", "clean_static", "clean_outliers", "clean_motion"]
 ALL = [*CLEANING, "stitch"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from qtm_live.frame import Flag, Frame
-from qtm_live.stages.base import build_stage, StageContext
+from qtm_live.stages.base import StageContext, build_stage
 from qtm_live.stages.clean_invalid import CleanInvalid
 from qtm_live.stitching.streams import cheap_stream, frames_only
 from qtm_live.testing.stage_checks import check_memory_bounded, check_stage

@@ -19,7 +19,7 @@ def _run(frames, stage=None):
 def test_jittering_points_flagged_markers_kept():
     s = body_stream(400, markers=15, n_jitter=2, fragment_every=60, gap=4, seed=5)
     out = _run(s.frames)
-    marker_flags = jitter_pts = jitter_flagged_ids = 0
+    marker_flags = jitter_pts = 0
     jitter_ids, flagged_ids = set(), set()
     for f in out:
         for pid, fl in zip(f.ids.tolist(), f.flags.tolist()):

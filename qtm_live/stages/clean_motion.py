@@ -53,12 +53,11 @@ class CleanMotion(Stage):
         self.table.add_column("counts", np.int64, (3,), 0)
         self.table.add_column("abnormal", np.bool_, (), False)
         self.table.add_column("why", np.int8, (), -1)
-        self._fill_frames = max(1, int(round(p.fill_level * p.fill_window_s * rate)))
+        self._fill_frames = max(1, round(p.fill_level * p.fill_window_s * rate))
         self._floors = np.array([p.min_speed_mm_s, p.min_accel_mm_s2, p.min_jerk_mm_s3])
         self._last_number: int | None = None
 
     def step(self, frame: Frame) -> Frame:
-        p: CleanMotionParams = self.params  # type: ignore[assignment]
         n_now = frame.number
         if self._last_number is not None and n_now <= self._last_number:
             self.reset()

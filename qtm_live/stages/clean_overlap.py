@@ -68,5 +68,5 @@ class CleanOverlap(Stage):
         drop_idx = usable[np.asarray(drop)]
         flags = frame.flags.copy()
         flags[drop_idx] |= np.uint16(Flag.OVERLAP)
-        reasons = ["closer than %.1f mm to a better point" % self.params.min_distance_mm] * len(drop)  # type: ignore[attr-defined]
+        reasons = [f"closer than {self.params.min_distance_mm:.1f} mm to a better point"] * len(drop)  # type: ignore[attr-defined]
         return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[drop_idx], reasons))

@@ -67,8 +67,8 @@ class CleanStatic(Stage):
         self.table.add_column("anchor", np.float32, (3,), np.nan)
         self.table.add_column("still_since", np.int64, (), 0)
         self.table.add_column("static", np.bool_, (), False)
-        self._static_frames = max(1, int(round(p.static_s * rate)))
-        self._long_frames = max(1, int(round(p.long_static_s * rate)))
+        self._static_frames = max(1, round(p.static_s * rate))
+        self._long_frames = max(1, round(p.long_static_s * rate))
         self._last_number: int | None = None
 
     def step(self, frame: Frame) -> Frame:

@@ -36,7 +36,7 @@ class GapFill(Stage):
         ms = self.context.markerset
         m = ms.n_markers
         self.m = m
-        self.max_gap = max(1, int(round(self.params.max_gap_s * self.context.rate)))  # type: ignore[attr-defined]
+        self.max_gap = max(1, round(self.params.max_gap_s * self.context.rate))  # type: ignore[attr-defined]
         self.last_pos = np.full((m, 2, 3), np.nan)  # newest two positions per label
         self.last_frame = np.full((m, 2), -(10**12), np.int64)
         self.run = np.zeros(m, np.int64)  # consecutive frames seen up to last_frame

@@ -87,12 +87,12 @@ class Stitch(Stage):
         p: StitchParams = self.params  # type: ignore[assignment]
         rate = self.context.rate
         ms = self.context.markerset
-        self.max_gap = max(1, int(round(p.max_gap_s * rate)))
-        self.verify_frames = int(round(p.verify_s * rate))
+        self.max_gap = max(1, round(p.max_gap_s * rate))
+        self.verify_frames = round(p.verify_s * rate)
         self.store = TrackStore(evict_after=self.max_gap + 2)
         self.store.table.add_column("conf", np.float32, (), 1.0)
         self.initiator = Initiator(p.min_track_frames)
-        self.deleter = Deleter(self.max_gap, p.min_track_frames, max(1, int(round(p.min_keep_s * rate))),
+        self.deleter = Deleter(self.max_gap, p.min_track_frames, max(1, round(p.min_keep_s * rate)),
                                p.keep_life_factor)
         self.associator = HungarianAssociator(p.gate, p.ambiguity_ratio, p.max_join_sigma_mm)
         self.motion = MotionPredictor(rate, p.tau_s, p.sigma0_mm, p.sigma_speed_mm_s, p.sigma_accel_mm_s2, p.max_sigma_mm)
@@ -100,7 +100,7 @@ class Stitch(Stage):
         self.neighbour = NeighbourPredictor(rate, max_distance_sd_mm=p.max_neighbour_sd_mm, sigma_min_mm=p.sigma_neighbour_mm,
                                             growth_mm_s=p.neighbour_growth_mm_s,
                                             growth_translation_mm_s=p.neighbour_growth_translation_mm_s)
-        self.recent = RecentPositions(max(3, int(round(p.neighbour_window_s * rate))))
+        self.recent = RecentPositions(max(3, round(p.neighbour_window_s * rate)))
         self.store.table.add_column("slot", np.int64, (), -1)
         self.store.table.add_column("res_sum", np.float64, (), 0.0)
         self.store.table.add_column("res_n", np.int64, (), 0)

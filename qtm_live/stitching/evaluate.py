@@ -14,8 +14,9 @@ and `point_label` (marker index per raw trajectory, -1 for noise) and `kind` per
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable
 
 import numpy as np
 
@@ -140,9 +141,9 @@ def score(frames: Iterable[Frame], point_label: np.ndarray, kind: list[str], rat
             s.joins_after_revision += 1
             s.joins_correct_after_revision += ok
     # Recall over consecutive tracklets of each marker (ordered by first usable frame).
-    for m, pids in seen_of_marker.items():
+    for pids in seen_of_marker.values():
         order = sorted(pids, key=lambda p: first_frame[p][0])
-        for a, b in zip(order, order[1:]):
+        for a, b in itertools.pairwise(order):
             gap = first_frame[b][0] - last_frame[a][0]
             if gap <= 0:
                 continue  # overlapping tracklets of one marker cannot be one track

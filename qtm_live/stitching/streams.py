@@ -56,6 +56,7 @@ def body_stream(n_frames: int, *, markers: int = 12, rate: float = 100.0, seed: 
     # Marker m's gaps start at frames (k * fragment_every + offset_m): staggered.
     offsets = rng.integers(0, max(1, fragment_every), markers) if fragment_every else np.zeros(markers, int)
     noise_live: list[list] = []  # [id, frames left, kind, position]
+    was_visible = np.ones(markers, bool)
     for i in range(n_frames):
         t = i / rate
         ang = turn_rad_s * t
@@ -67,7 +68,8 @@ def body_stream(n_frames: int, *, markers: int = 12, rate: float = 100.0, seed: 
         if fragment_every:
             k = (i - offsets) % fragment_every
             visible = ~((i >= offsets) & (k < gap) & (i >= fragment_every // 2))
-            reborn = (i >= offsets) & (k == gap) & (i >= fragment_every // 2)
+            reborn = visible & ~was_visible
+            was_visible = visible
             for m in np.flatnonzero(reborn).tolist():
                 ids[m] = next_id
                 stream.truth[next_id], stream.kind[next_id] = m, "marker"
@@ -95,7 +97,7 @@ def body_stream(n_frames: int, *, markers: int = 12, rate: float = 100.0, seed: 
         noise_live = [x for x in noise_live if x[1] > 0]
         p = np.concatenate(pts).astype(np.float32)
         q = np.concatenate(pid).astype(np.int64)
-        stream.frames.append(Frame(first_frame + i, int(round(i * 1e6 / rate)), p, q,
+        stream.frames.append(Frame(first_frame + i, round(i * 1e6 / rate), p, q,
                                    residuals=np.full(len(q), 1.0, np.float32)))
     return stream
 
@@ -131,4 +133,4 @@ def cheap_stream(n_frames: int, *, markers: int = 8, rate: float = 100.0, fragme
         if i % 20 == 0:
             p.append(pos[i, :1] + 5000.0)
             q.append(np.array([3 + 10 * i]))
-        yield Frame(i + 1, int(round(i * 1e6 / rate)), np.concatenate(p).astype(np.float32), np.concatenate(q))
+        yield Frame(i + 1, round(i * 1e6 / rate), np.concatenate(p).astype(np.float32), np.concatenate(q))

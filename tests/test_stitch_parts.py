@@ -1,0 +1,161 @@
+"""The stitcher's swappable parts, each with tiny hand-made values."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qtm_live.stages.base import StageContext
+from qtm_live.stitching.associator import HungarianAssociator
+from qtm_live.stitching.deleter import Deleter
+from qtm_live.stitching.feedback import StitchFeedback
+from qtm_live.stitching.history import TrajectoryTable, removed_meta
+from qtm_live.stitching.initiator import Initiator
+from qtm_live.stitching.predictor import (
+    MotionPredictor,
+    NeighbourPredictor,
+    SegmentPredictor,
+    rigid_transform,
+    rigid_transform_batch,
+)
+from qtm_live.stitching.recent import RecentPositions
+from qtm_live.stitching.types import Loss, Track
+
+
+def _rot(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+def test_rigid_transform_recovers_a_rotation_from_three_points_and_matches_the_batch():
+    rng = np.random.default_rng(0)
+    src = rng.normal(0, 100, (4, 3))
+    r_true, t_true = _rot(30), np.array([10.0, -5, 3])
+    r, t = rigid_transform(src, src @ r_true.T + t_true)
+    assert np.allclose(r, r_true) and np.allclose(t, t_true)
+    for k in (1, 2, 3):
+        dst = rng.normal(0, 100, (3, k, 3))
+        rb, tb = rigid_transform_batch(src[:k], dst)
+        for i in range(3):
+            ri, ti = rigid_transform(src[:k], dst[i])
+            assert np.allclose(ri, rb[i]) and np.allclose(ti, tb[i])
+
+
+def test_motion_prediction_levels_off_and_spreads():
+    mp = MotionPredictor(100.0, tau_s=0.1)
+    loss = Loss(frame=10, position=np.zeros(3), velocity=np.array([10.0, 0, 0]))
+    p1, s1 = mp.predict([loss], 11)
+    p50, s50 = mp.predict([loss], 60)
+    assert 9 < p1[0, 0] <= 10 and p50[0, 0] < 10 * 10 * 1.01  # at most tau * v
+    assert s50[0] > s1[0]
+
+
+def test_associator_prefers_the_tight_prediction_and_leaves_the_far_birth_new():
+    a = HungarianAssociator(gate=3.0, max_sigma_mm=150)
+    births = np.array([[0.0, 0, 0], [1000.0, 0, 0]])
+    preds = np.array([[20.0, 0, 0], [0.0, 60, 0]])
+    sig = np.array([10.0, 100.0])
+    bi, li, conf = a.associate(births, preds, sig)
+    # Birth 0: z = 2 (tight) vs z = 0.6 (loose); the likelihood picks the tight one.
+    assert bi.tolist() == [0] and li.tolist() == [0] and 0 < conf[0] <= 1
+    allowed = np.array([[False, True], [True, True]])
+    bi, li, _ = a.associate(births, preds, sig, allowed)
+    assert bi.tolist() == [0] and li.tolist() == [1]
+
+
+def test_associator_refuses_loose_predictions():
+    bi, _, _ = HungarianAssociator(max_sigma_mm=100).associate(np.zeros((1, 3)), np.zeros((1, 3)), np.array([120.0]))
+    assert bi.size == 0
+
+
+def test_deleter_keeps_long_tracks_longer_and_reports_each_once():
+    d = Deleter(max_gap_frames=300, min_track_frames=3, min_keep_frames=30, life_factor=2.0)
+    short = Track(track_id=1, tracklet=1, first_frame=0, n_frames=5, loss=Loss(100, np.zeros(3), np.zeros(3)))
+    long = Track(track_id=2, tracklet=2, first_frame=0, n_frames=100, loss=Loss(100, np.zeros(3), np.zeros(3)))
+    d.watch(short), d.watch(long)
+    lost = {1: short, 2: long}
+    assert d.expired(lost, 120) == []
+    assert d.expired(lost, 131) == [short]
+    del lost[1]
+    assert d.expired(lost, 250) == [] and d.expired(lost, 301) == [long]
+    assert d.expired(lost, 400) == []
+
+
+def test_initiator_counts_up_and_gates_short_tracks():
+    ini = Initiator(min_track_frames=3)
+    a, b = ini.new_track(5, 0), ini.new_track(6, 0)
+    assert (a.track_id, b.track_id) == (0, 1)
+    a.n_frames = 2
+    assert not ini.joinable(a)
+    a.n_frames = 3
+    assert ini.joinable(a)
+
+
+def test_feedback_is_shared_bounded_and_ignores_unlabelled():
+    ctx = StageContext()
+    fb = StitchFeedback.of(ctx)
+    assert StitchFeedback.of(ctx) is fb
+    fb.max_entries = 3
+    fb.update(np.array([1, 2, 3]), np.array([5, -1, 7]))
+    fb.update(np.array([1]), np.array([-1]))  # unlabelled now: keep the last label
+    assert fb.labels_of(np.array([1, 2, 3, 9])).tolist() == [5, -1, 7, -1]
+    fb.update(np.array([4, 5, 6]), np.array([1, 1, 1]))
+    assert len(fb) == 3 and fb.label(1) == -1
+    fb.forget([4])
+    assert fb.label(4) == -1
+
+
+def test_trajectory_table_rows_history_and_eviction():
+    t = TrajectoryTable(history=3, evict_after=5, evict_every=1, capacity=2)
+    rows = t.update(1, np.array([10, 3]), np.zeros((2, 3)))
+    assert t["ids"][rows].tolist() == [10, 3]
+    rows = t.update(2, np.array([3, 7, 10]), np.ones((3, 3)))
+    assert t["count"][rows].tolist() == [2, 1, 2] and len(t) == 3
+    assert t.consecutive(rows, 2).tolist() == [2, 1, 2]
+    for n in range(3, 10):
+        t.update(n, np.array([7]), np.ones((1, 3)) * n)
+    assert t.rows_of(np.array([3, 7, 10])).tolist()[0] == -1 and t.rows_of(np.array([7]))[0] >= 0
+    assert t["hist"][t.rows_of(np.array([7]))[0], :, 0].tolist() == [9.0, 8.0, 7.0]
+
+
+def test_removed_meta_merges():
+    m = removed_meta({"removed": {"a": [(1, "x")]}}, "b", np.array([2]), ["y"])
+    assert m == {"removed": {"a": [(1, "x")], "b": [(2, "y")]}}
+
+
+def test_recent_positions_slots_are_reused():
+    r = RecentPositions(window=4, capacity=2)
+    a, b = r.allocate(10), r.allocate(11)
+    c = r.allocate(12)  # grows
+    assert len({a, b, c}) == 3 and r.capacity >= 3
+    r.write(1, np.array([a, c]), np.ones((2, 3)))
+    r.release(a)
+    assert r.allocate(13) == a and np.isnan(r.ring[:, a]).all()
+
+
+def test_neighbour_predictor_carries_a_marker_with_its_rigid_neighbours():
+    rate = 100.0
+    r = RecentPositions(window=20, capacity=8)
+    body = np.array([[0.0, 0, 0], [200, 0, 0], [0, 150, 0], [0, 0, 120]])
+    slots = np.array([r.allocate(t) for t in range(4)])
+    for n in range(20):
+        pose = body @ _rot(2.0 * n).T + [10.0 * n, 0, 0]
+        r.write(n, slots, pose)
+    np_ = NeighbourPredictor(rate)
+    # Marker 1 is off the turning axis: only a rotation (3 neighbours) carries it exactly.
+    nb, nb_pos, err = np_.choose(int(slots[1]), 19, r.frames, r.ring, r.slot_track)
+    assert sorted(nb.tolist()) == [0, 2, 3] and err < 1.0
+    later = body @ _rot(2.0 * 40).T + [400.0, 0, 0]
+    pred, sigma = np_.predict_one(body[1] @ _rot(38).T + [190, 0, 0], nb, nb_pos, err, 21,
+                                  np.array([0, 2, 3]), later[[0, 2, 3]])
+    assert np.linalg.norm(pred - later[1]) < 1.0 and sigma < 40
+
+
+def test_segment_predictor_uses_labelled_neighbours():
+    sp = SegmentPredictor(100.0)
+    body = np.array([[0.0, 0, 0], [200, 0, 0], [0, 150, 0]])
+    loss = Loss(frame=0, position=body[0], velocity=np.zeros(3), label=6,
+                neighbour_labels=np.array([7, 8]), neighbour_positions=body[1:])
+    now = body @ _rot(45).T + [100, 50, 0]
+    pred, _ = sp.predict_one(loss, 10, np.array([8, 7, 3]), np.array([now[2], now[1], [9, 9, 9]]))
+    assert np.linalg.norm(pred - now[0]) < 1e-6
+    assert sp.predict_one(loss, 10, np.array([3]), np.array([[0.0, 0, 0]])) is None
