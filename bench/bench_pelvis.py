@@ -4,7 +4,8 @@
     .venv/bin/python bench/bench_pelvis.py --quick    # three synthetic takes + one real take each
     .venv/bin/python bench/bench_pelvis.py --upstream clean_invalid,clean_overlap,stitch
 
-Takes: `qtm_live.synth.sets.DEFAULT_SET` (all action families, free orientation), and the two real
+Takes: `qtm_live.synth.sets.DEFAULT_SET` (all action families, free orientation; each also
+re-fragmented by `from_labelled` below for many more pelvis reappearances), and the two real
 labelled takes in ../shared/data/c3d corrupted twice: by `qtm_live.synth.corrupt.corrupt_recording`
 (reoriented, the synthetic noise model), and by `qtm_live.pelvis.scenarios.from_labelled`
 (continuous tumbling at 45 deg/s, tracklets of 0.8 s mean, 30 uncleaned noise points around the
@@ -62,7 +63,12 @@ def takes(quick: bool, ms, which: str = "default"):
     chosen = sets.DEFAULT_SET if which == "default" else sets.HELDOUT_SET
     specs = chosen[:3] if quick else chosen
     for spec in specs:
-        yield scenarios.from_synth(spec.generate(), ms, spec.name)
+        take = spec.generate()
+        yield scenarios.from_synth(take, ms, spec.name)
+        if not quick:
+            # The same motion fragmented harder (0.8 s tracklets, so the pelvis reappears
+            # often), tumbling on top of its own attitudes, with 30 uncleaned noise points.
+            yield scenarios.from_labelled(take.clean, ms, spec.seed, name=f"{spec.name}/tumble")
     for name in REAL:
         path = SHARED / name
         if not path.exists():

@@ -21,25 +21,29 @@ S, L, R = ROLES
 
 
 def body_stream(n: int, rate: float = 100.0, seed: int = 0, hide=(), hide_from=0, hide_to=0, new_ids_after=None,
-                n_noise: int = 10):
+                n_noise: int = 10, positions=None, extra=None):
     """A T-pose body turning through odd attitudes, with noise points; pelvis markers in `hide`
     are absent on frames [hide_from, hide_to) and come back under new ids after `new_ids_after`.
+    `positions` replaces the T-pose; `extra(t, body)` returns more noise points for frame t
+    (their ids change every 10 frames).
     Returns frames and per-frame truth (marker index per point, -1 noise)."""
     rng = np.random.default_rng(seed)
     frames, truth = [], []
     noise = rng.normal(scale=700.0, size=(n_noise, 3))
     for t in range(n):
         rot = Rotation.from_euler("xyz", [170 + 0.3 * t, 40 + 0.2 * t, 0.5 * t], degrees=True).as_matrix()
-        body = MS.tpose_array @ rot.T + np.array([5.0 * t, 0.0, 2000.0]) + rng.normal(scale=0.5, size=(21, 3))
+        base = MS.tpose_array if positions is None else positions
+        body = base @ rot.T + np.array([5.0 * t, 0.0, 2000.0]) + rng.normal(scale=0.5, size=(21, 3))
         ids = np.arange(21)
         if new_ids_after is not None and t >= new_ids_after:
             ids = np.where(np.isin(ids, ROLES), ids + 100, ids)
         keep = np.ones(21, bool)
         if hide_from <= t < hide_to:
             keep[list(hide)] = False
-        pts = np.concatenate([body[keep], noise + body.mean(axis=0)])
-        pid = np.concatenate([ids[keep], 1000 + np.arange(n_noise)])
-        tr = np.concatenate([np.arange(21)[keep], np.full(n_noise, -1)])
+        more = np.zeros((0, 3)) if extra is None else np.asarray(extra(t, body), float).reshape(-1, 3)
+        pts = np.concatenate([body[keep], noise + body.mean(axis=0), more])
+        pid = np.concatenate([ids[keep], 1000 + np.arange(n_noise), 5000 + 10 * (t // 10) + np.arange(len(more))])
+        tr = np.concatenate([np.arange(21)[keep], np.full(n_noise + len(more), -1)])
         order = rng.permutation(len(pid))
         frames.append(Frame(number=t, timestamp_us=int(t * 1e6 / rate), positions=pts[order], ids=pid[order]))
         truth.append(tr[order])
@@ -210,3 +214,33 @@ def test_empty_frames_and_missing_positions_are_harmless():
     assert found, "the pelvis is still found around empty frames"
     for o in found:
         assert all(np.isfinite(o.positions[p]).all() for p in o.meta["pelvis"]["points"])
+
+
+def test_stom_is_not_taken_for_a_hidden_spine():
+    # SPINE never seen, and STOM placed exactly where SPINE mirrors across the waist line: the
+    # STOM / waist triangle is then congruent to the pelvis, only the body around tells them apart.
+    pos = MS.tpose_array.copy()
+    mid = pos[[L, R]].mean(axis=0)
+    pos[MS.index["STOM"]] = 2 * mid - pos[S]
+    frames, truth = body_stream(150, hide=(S,), hide_from=0, hide_to=150, positions=pos)
+    outs = run(PelvisStage(context=StageContext(markerset=MS)), frames)
+    for o, tr in zip(outs, truth):
+        assert MS.index["STOM"] not in roles_of(o, tr)
+    # The same body with SPINE visible is found, with SPINE as the apex.
+    frames, truth = body_stream(60, positions=pos)
+    assert roles_of(run(PelvisStage(context=StageContext(markerset=MS)), frames)[-1], truth[-1]) == list(ROLES)
+
+
+def test_a_flickering_ghost_beside_a_hidden_waist_is_not_taken_for_it():
+    # RWAIST hidden; ghosts of three frames each appear 20 mm off it along the triangle's normal
+    # (lengths to the others kept to about 1 mm): they must not be reported as RWAIST.
+    def ghosts(t, body):
+        if 40 <= t < 90 and t % 10 < 3:
+            n = np.cross(body[L] - body[S], body[R] - body[S])
+            return body[R] + 20.0 * n / np.linalg.norm(n)
+        return np.zeros((0, 3))
+
+    frames, truth = body_stream(90, hide=(R,), hide_from=40, hide_to=90, extra=ghosts)
+    outs = run(PelvisStage(context=StageContext(markerset=MS)), frames)
+    assert all(outs[t].meta["pelvis"]["points"][2] == -1 for t in range(40, 90))
+    assert all(roles_of(outs[t], truth[t])[:2] == [S, L] for t in range(40, 90))

@@ -46,6 +46,8 @@ class TrackerConfig:
     max_speed_mm_s: float = 4000.0
     rate: float = 100.0
     reacquire_mm: float = 40.0
+    reacquire_tight_mm: float = 8.0
+    probation_frames: int = 3
     template_cap_mm: float = 120.0
     template_gate_mm: float = 80.0
     template_strong_mm: float = 40.0
@@ -94,6 +96,8 @@ class PelvisTracker:
         self.last_full_t = -(10**9)
         self.bad_template = 0
         self.size = 1.0
+        self.lengths: np.ndarray | None = None  # the tracked triangle's own side lengths
+        self.probation = np.zeros(3, np.int64)  # frames a re-acquired point has been on probation
         self.banned: dict[int, int] = {}  # keys shown not to be pelvis markers, until frame
         self.centres: deque[np.ndarray] = deque(maxlen=11)
         self.spin = np.zeros(3)
@@ -109,6 +113,19 @@ class PelvisTracker:
     # -- helpers --------------------------------------------------------------------------
     def _dt(self) -> float:
         return 1.0 / self.cfg.rate
+
+    def _len_check(self, i: int, j: int, d: float, strict: bool) -> bool:
+        """Whether d is a plausible length between pelvis markers i and j: against the tracked
+        triangle's own lengths once learned (a rigid body: within 2.5 SD tolerances), else
+        against the reference (within the side tolerance, twice that when not strict)."""
+        k = {(0, 1): 0, (0, 2): 1, (1, 2): 2}[(min(i, j), max(i, j))]
+        if self.lengths is not None:
+            return abs(d - self.lengths[k]) < 2.5 * self.tol.sd_distance_mm
+        return abs(d - self._ref_len(i, j)) < (1.0 if strict else 2.0) * self.tol.side_mm
+
+    def _learn_lengths(self, full: np.ndarray) -> None:
+        d = np.array([np.linalg.norm(full[0] - full[1]), np.linalg.norm(full[0] - full[2]), np.linalg.norm(full[1] - full[2])])
+        self.lengths = d if self.lengths is None else 0.9 * self.lengths + 0.1 * d
 
     def _ref_len(self, i: int, j: int) -> float:
         r = self.ref
@@ -260,7 +277,7 @@ class PelvisTracker:
             out += meas[vis[0]] - out[vis[0]]
         return out
 
-    def _predict(self, meas: list[np.ndarray | None]) -> np.ndarray:
+    def _predict(self, meas: list[np.ndarray | None], learn: bool = True) -> np.ndarray:
         """Positions of all three from the measured ones: from the anchor frame and the points
         around the pelvis when enough of them are seen, else the previous estimate turned by the
         last angular velocity (a decaying constant-spin prior) and then moved the least that puts
@@ -269,9 +286,11 @@ class PelvisTracker:
         vis = [i for i in range(3) if meas[i] is not None]
         if len(vis) == 3:
             full = np.array(meas, dtype=np.float64)
-            self._learn_spin(full)
-            self._store_anchor(full)
-            self._anchor_t = self.t
+            if learn:  # not from a triangle holding a point still on probation
+                self._learn_spin(full)
+                self._learn_lengths(full)
+                self._store_anchor(full)
+                self._anchor_t = self.t
             return full
         self.spin *= 0.99
         out = self._predict_from_anchor(meas, vis)
@@ -327,7 +346,8 @@ class PelvisTracker:
             gap = self.t - self.seen_t[i]
             limit = self.cfg.max_speed_mm_s * self._dt() * max(gap, 1) + 40.0 * self.ref.scale
             if np.linalg.norm(meas[i] - self.est[i]) > limit:
-                meas[i], points[i], self.keys[i] = None, -1, -1
+                meas[i], points[i] = None, -1
+                self._drop(i)
         vis = [i for i in range(3) if meas[i] is not None]
         for a in vis:
             for b in vis:
@@ -335,44 +355,86 @@ class PelvisTracker:
                     a < b
                     and meas[a] is not None
                     and meas[b] is not None
-                    and abs(np.linalg.norm(meas[a] - meas[b]) - self._ref_len(a, b)) > 2.0 * self.tol.side_mm
+                    and not self._len_check(a, b, float(np.linalg.norm(meas[a] - meas[b])), strict=False)
                 ):
-                    # Drop the one farther from where it was expected.
-                    worse = a if np.linalg.norm(meas[a] - self.est[a]) > np.linalg.norm(meas[b] - self.est[b]) else b
-                    meas[worse], points[worse], self.keys[worse] = None, -1, -1
-        self.est = self._predict(meas)
+                    # Drop the one farther from where it was expected (a point on probation first).
+                    da, db = np.linalg.norm(meas[a] - self.est[a]), np.linalg.norm(meas[b] - self.est[b])
+                    worse = a if (self.probation[a], da) > (self.probation[b], db) else b
+                    meas[worse], points[worse] = None, -1
+                    self._drop(worse)
+        # Points on probation shape the estimate (a ghost is at most a couple of cm off) but are
+        # neither reported nor labelled until they have kept the triangle's lengths long enough.
+        pending = [-1, -1, -1]
+        for i in range(3):
+            if self.probation[i] and points[i] >= 0:
+                self.probation[i] += 1
+                if self.probation[i] > self.cfg.probation_frames:
+                    self.probation[i] = 0
+                else:
+                    pending[i], points[i] = points[i], -1
+            elif self.probation[i]:
+                self._drop(i)
+        self.est = self._predict(meas, learn=max(pending) < 0)
         # Re-acquire missing markers at their predicted positions.
-        taken = {p for p in points if p >= 0}
+        taken = {p for p in points + pending if p >= 0}
         for i in range(3):
             if points[i] >= 0:
                 continue
             gap = self.t - self.seen_t[i]
             radius = min(self.cfg.reacquire_mm + 2.0 * gap, 3.0 * self.cfg.reacquire_mm) * self.ref.scale
+            # Where the prediction is good a returning marker lands on it; a point merely near it
+            # (a ghost a few cm off) must keep the triangle's lengths for a few frames first.
+            tight = self.cfg.reacquire_tight_mm * self.ref.scale
             d = np.linalg.norm(pos - self.est[i], axis=1)
-            order = np.argsort(d)
-            for p in order[:4]:
+            for p in np.argsort(d)[:4]:
                 if d[p] > radius:
                     break
                 if int(p) in taken or self._is_banned(int(self._keys_now[p])):
                     continue
+                if pending[i] >= 0 and d[p] > tight:
+                    break  # keep the one on probation rather than start another
                 if all(
-                    abs(np.linalg.norm(pos[p] - pos[points[j]]) - self._ref_len(i, j)) < self.tol.side_mm
+                    self._len_check(i, j, float(np.linalg.norm(pos[p] - pos[points[j]])), strict=True)
                     for j in range(3)
                     if points[j] >= 0
-                ):
-                    points[i] = int(p)
+                ) and self._rigid_history(int(self._keys_now[p]), [int(self.keys[j]) for j in range(3) if points[j] >= 0]):
                     taken.add(int(p))
                     self.keys[i] = self._key_at(p)
-                    self.est[i] = pos[p]
+                    if d[p] <= tight:
+                        points[i], self.probation[i] = int(p), 0
+                        self.est[i] = pos[p]
+                    else:
+                        self.probation[i] = 1
                     break
         for i in range(3):
             if points[i] >= 0:
                 self.seen_t[i] = self.t
-        if any(p >= 0 for p in points) and all(p >= 0 for p in points):
+        if all(p >= 0 for p in points):
             self.last_full, self.last_full_t = self.est.copy(), self.t
         if self.t - int(self.seen_t.max()) > self.cfg.forget_frames:
             self.has_identity = False
         return points
+
+    def _drop(self, i: int) -> None:
+        """Forget the key of pelvis marker i (it is predicted until re-acquired)."""
+        self.keys[i] = -1
+        self.probation[i] = 0
+
+    def _rigid_history(self, key: int, pelvis_keys: list[int]) -> bool:
+        """A point about to be taken as a returning pelvis marker: if it was already seen in the
+        window beside the visible pelvis markers, its distances to them must have been steady
+        (a ghost drifting near the body happens to be where a marker is predicted, but does not
+        move rigidly with the pelvis). A brand-new point has no history and passes."""
+        w = self.window
+        slots = [w.slot_of.get(k, -1) for k in [key, *pelvis_keys]]
+        if min(slots) < 0:
+            return True
+        hist = w.ordered(np.array(slots)).astype(np.float64)
+        d = np.linalg.norm(hist[:, 1:] - hist[:, :1], axis=-1)  # (F, visible)
+        seen = np.isfinite(d).all(axis=1)
+        if seen.sum() < 3:
+            return True
+        return bool((d[seen].std(axis=0) < self.tol.sd_distance_mm).all())
 
     def _is_banned(self, key: int) -> bool:
         until = self.banned.get(key)
@@ -434,11 +496,16 @@ class PelvisTracker:
                             continue
                         for i in range(3):
                             if points[i] < 0:
-                                points[i] = cand[i]
                                 self.keys[i] = int(keys[cand[i]])
-                                self.seen_t[i] = self.t
-                        self.est = np.array([pos[p] for p in points])
-                        self.last_full, self.last_full_t = self.est.copy(), self.t
+                                tight = self.cfg.reacquire_tight_mm * self.ref.scale
+                                if np.linalg.norm(pos[cand[i]] - self.est[i]) <= tight:
+                                    points[i], self.probation[i] = cand[i], 0
+                                    self.seen_t[i] = self.t
+                                    self.est[i] = pos[cand[i]]
+                                else:  # not where the marker was expected: on probation first
+                                    self.probation[i] = 1
+                        if all(p >= 0 for p in points):
+                            self.last_full, self.last_full_t = self.est.copy(), self.t
                         return points
             return points
         # Nothing tracked: start an identity from the best candidate that fits a body.
@@ -479,6 +546,8 @@ class PelvisTracker:
         self.est = np.array([pos[i] for i in idx])
         self.seen_t[:] = self.t
         self.has_identity = True
+        self.lengths = None
+        self.probation[:] = 0
         self.bad_template = 0
         self.last_full, self.last_full_t = self.est.copy(), self.t
         return list(idx)
@@ -501,7 +570,7 @@ class PelvisTracker:
         if decoy > 4.0 * self.cfg.decoy_margin_mm * self.ref.scale:
             # Clearly STOM taken for SPINE (a completion gone wrong): the waists stay.
             self.banned[int(self.keys[SPINE])] = self.t + self.cfg.forget_frames
-            self.keys[SPINE] = -1
+            self._drop(SPINE)
             self.seen_t[SPINE] = self.t - 1
             return
         if score > self.cfg.template_gate_mm * self.ref.scale * self.size * 1.25:
@@ -509,6 +578,7 @@ class PelvisTracker:
             if self.bad_template * self.cfg.side_every > self.cfg.coast_frames:
                 self.has_identity = False
                 self.keys[:] = -1
+                self.probation[:] = 0
                 return
         else:
             self.bad_template = 0
@@ -520,6 +590,7 @@ class PelvisTracker:
             self.keys[[LEFT, RIGHT]] = self.keys[[RIGHT, LEFT]]
             self.est[[LEFT, RIGHT]] = self.est[[RIGHT, LEFT]]
             self.seen_t[[LEFT, RIGHT]] = self.seen_t[[RIGHT, LEFT]]
+            self.probation[[LEFT, RIGHT]] = self.probation[[RIGHT, LEFT]]
 
     def _result(self, points: list[int], measured: int) -> PelvisResult:
         if not self.has_identity or self.est is None:
