@@ -12,7 +12,9 @@ labelled takes in ../shared/data/c3d corrupted twice: by `qtm_live.synth.corrupt
 body). Real takes are calibrated on their first third (their waist markers sit on the ASIS).
 
 Per take: cases found within 0.3 s / cases, labels right on reported frames, false pelvis frames,
-heading and body frames within 5 degrees of those from the true pelvis; then the cost of
+heading and body frames within 5 degrees of those from the true pelvis (all frames reporting the
+pelvis found; then "3 seen": both within 5 degrees on the frames with all three measured, and
+"carried": the share of frames with some pelvis marker hidden, carried by the tracker); then the cost of
 pelvis + align per frame on a take with 21 markers and 30 noise points: wall time (this machine is
 shared, so also the thread CPU time, which other processes do not inflate).
 """
@@ -117,18 +119,20 @@ def main(argv=None) -> int:
     ms = load_markerset()
     upstream = [s for s in args.upstream.split(",") if s]
     print(f"{'take':34s} {'frames':>6s} {'found<=0.3s':>12s} {'labels ok':>10s} {'false':>7s} "
-          f"{'heading<5':>9s} {'body<5':>7s} {'cost med/p99 ms':>16s}")
-    totals = {k: 0 for k in ("cases", "found", "rep", "right", "false", "frames", "al", "h", "b")}
+          f"{'heading<5':>9s} {'body<5':>7s} {'3 seen<5':>8s} {'carried':>7s} {'cost med/p99 ms':>16s}")
+    totals = {k: 0 for k in ("cases", "found", "rep", "right", "false", "frames", "al", "h", "b", "ff", "fw")}
     worst = {"found": 1.0, "right": 1.0, "false": 0.0, "h": 1.0, "b": 1.0}
     for sc in takes(args.quick, ms, args.set):
         s, cost = run_take(sc, ms, upstream)
         found = f"{s.cases_found}/{s.cases} {100 * s.found_rate:5.1f}%" if s.cases else "0/0"
         print(f"{sc.name:34s} {s.frames:6d} {found:>12s} {100 * s.labels_right_rate:9.2f}% "
               f"{100 * s.false_rate:6.2f}% {100 * s.heading_rate:8.2f}% {100 * s.body_rate:6.2f}% "
+              f"{100 * s.full_rate:7.2f}% {100 * s.partial_share:6.1f}% "
               f"{1e3 * np.median(cost):7.2f}/{1e3 * np.percentile(cost, 99):.2f}")
         for k, v in (("cases", s.cases), ("found", s.cases_found), ("rep", s.frames_reported),
                      ("right", s.frames_labels_right), ("false", s.frames_false), ("frames", s.frames),
-                     ("al", s.align_frames), ("h", s.heading_within), ("b", s.body_within)):
+                     ("al", s.align_frames), ("h", s.heading_within), ("b", s.body_within),
+                     ("ff", s.full_frames), ("fw", s.full_within)):
             totals[k] += v
         for k, v in (("found", s.found_rate), ("right", s.labels_right_rate), ("h", s.heading_rate), ("b", s.body_rate)):
             if np.isfinite(v):
@@ -137,7 +141,8 @@ def main(argv=None) -> int:
     t = totals
     print(f"{'ALL':34s} {t['frames']:6d} {t['found']}/{t['cases']} {100 * t['found'] / max(t['cases'], 1):5.1f}% "
           f"{100 * t['right'] / max(t['rep'], 1):9.2f}% {100 * t['false'] / max(t['frames'], 1):6.2f}% "
-          f"{100 * t['h'] / max(t['al'], 1):8.2f}% {100 * t['b'] / max(t['al'], 1):6.2f}%")
+          f"{100 * t['h'] / max(t['al'], 1):8.2f}% {100 * t['b'] / max(t['al'], 1):6.2f}% "
+          f"{100 * t['fw'] / max(t['ff'], 1):7.2f}% {100 * (1 - t['ff'] / max(t['al'], 1)):6.1f}%")
     print(f"worst take: found {100 * worst['found']:.1f}%  labels {100 * worst['right']:.2f}%  "
           f"false {100 * worst['false']:.3f}%  heading {100 * worst['h']:.2f}%  body {100 * worst['b']:.2f}%")
     frames = cost_take(ms, 6.0 if args.quick else 15.0)

@@ -7,7 +7,8 @@
   point carries its true role (SPINE / LWAIST / RWAIST);
 - false triangles: frames reporting as pelvis a point that is no pelvis marker at all;
 - alignment: rotation between the transform from the reported pelvis positions and the one from
-  the true pelvis markers, in both modes, on frames with state found and the truth known.
+  the true pelvis markers, in both modes, on frames with state found and the truth known; also
+  apart on the frames where all three were measured (the rest are carried: some hidden).
 """
 
 from __future__ import annotations
@@ -35,6 +36,17 @@ class PelvisScore:
     body_within: int
     heading_p99_deg: float
     body_p99_deg: float
+    full_frames: int = 0  # alignment frames with all three pelvis markers measured
+    full_within: int = 0  # of those, heading and body both within tolerance
+
+    @property
+    def full_rate(self) -> float:
+        return self.full_within / self.full_frames if self.full_frames else float("nan")
+
+    @property
+    def partial_share(self) -> float:
+        """Share of the alignment frames carried with some pelvis marker hidden."""
+        return 1.0 - self.full_frames / self.align_frames if self.align_frames else float("nan")
 
     @property
     def found_rate(self) -> float:
@@ -65,7 +77,7 @@ def score(outputs: list[Frame], point_truth: list[np.ndarray], pelvis_true: np.n
     visible = np.array([np.isin(roles_arr, t).all() for t in point_truth])
     correct = np.zeros(n, bool)
     reported = labels_right = false = 0
-    herr, berr = [], []
+    herr, berr, full = [], [], []
     for i, (f, tr) in enumerate(zip(outputs, point_truth)):
         pel = f.meta["pelvis"]
         pts = pel["points"]
@@ -83,6 +95,7 @@ def score(outputs: list[Frame], point_truth: list[np.ndarray], pelvis_true: np.n
             if pos is not None and np.isfinite(truth).all():
                 for mode, acc in (("heading", herr), ("body", berr)):
                     acc.append(rotation_error_deg(transform_for(mode, *pos, ref), transform_for(mode, *truth, ref)))
+                full.append(pel.get("measured", 0) == 3)
     w = max(1, round(within_s * rate))
     cases = found = short = 0
     for t in range(n):
@@ -92,11 +105,13 @@ def score(outputs: list[Frame], point_truth: list[np.ndarray], pelvis_true: np.n
                 continue
             cases += 1
             found += bool(correct[t : t + w].any())
-    he, be = np.array(herr), np.array(berr)
+    he, be, fu = np.array(herr), np.array(berr), np.array(full, bool)
     return PelvisScore(
         cases=cases, cases_found=found, short_onsets=short, frames_reported=reported,
         frames_labels_right=labels_right, frames_false=false, frames=n, align_frames=len(he),
         heading_within=int((he < tol_deg).sum()), body_within=int((be < tol_deg).sum()),
         heading_p99_deg=float(np.percentile(he, 99)) if len(he) else float("nan"),
         body_p99_deg=float(np.percentile(be, 99)) if len(be) else float("nan"),
+        full_frames=int(fu.sum()),
+        full_within=int(((he < tol_deg) & (be < tol_deg) & fu).sum()) if len(fu) else 0,
     )
