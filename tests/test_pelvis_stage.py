@@ -115,6 +115,7 @@ def test_stitched_track_ids_carry_the_identity():
     stitched = [f.evolve(track_ids=np.where(tr >= 0, tr, 500 + np.arange(len(tr)))) for f, tr in zip(frames, truth)]
     outs = run(PelvisStage(context=StageContext(markerset=MS)), stitched)
     assert outs[-1].meta["pelvis"]["track_ids"] == list(ROLES)
+    assert outs[-1].meta["pelvis"]["id_kinds"] == ["track"] * 3
     for o, tr in zip(outs[30:], truth[30:]):
         assert all(g is None or g == r for g, r in zip(roles_of(o, tr), ROLES))
     assert roles_of(outs[-1], truth[-1]) == list(ROLES)
@@ -128,6 +129,7 @@ def test_tracklet_break_without_stitching_is_reacquired():
     after = outs[46]
     assert roles_of(after, truth[46]) == list(ROLES)
     assert after.meta["pelvis"]["track_ids"][1] == L + 100  # the new trajectory id
+    assert after.meta["pelvis"]["id_kinds"] == ["trajectory"] * 3
 
 
 def test_lost_then_refound_with_sides_kept():

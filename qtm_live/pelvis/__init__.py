@@ -8,8 +8,11 @@ Modules, one job each:
   majority_axis  PCA majority-axis checks (algorithm 5)
   side           left/right evidence: template chirality, travel, translation (algorithm 6)
   evidence       accumulation of that evidence over time
+  motion         carrying hidden pelvis markers (anchor points, spin prior)
   tracker        identity through tracklet breaks; states searching / found / lost
   alignment      heading and body transforms
+  scenarios      frame streams with truth (synthetic takes, real takes made hard) for tests/bench
+  scoring        the acceptance figures against truth
 """
 
 from __future__ import annotations

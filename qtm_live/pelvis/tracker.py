@@ -4,10 +4,12 @@ Per frame (usable points only):
 1. the window takes the frame;
 2. with an identity, each of SPINE/LWAIST/RWAIST is looked up by its key (stitched track id or
    trajectory id); a point that jumped too far or breaks the triangle's lengths is dropped;
-3. missing markers are predicted from the motion of the visible ones (two visible: the rigid
-   motion of their segment; one: its translation; none: the median motion of the keyed points
-   around the pelvis) and re-acquired when a new point appears where one is predicted with the
-   right lengths to the others: this is how identity survives a tracklet break with no stitching;
+3. missing markers are predicted (`motion.PelvisMotion`: the visible ones, the points that moved
+   rigidly with the pelvis, a spin prior) and re-acquired when a point appears where one is
+   predicted, with the triangle's own lengths to the others and, if it was seen before, a steady
+   distance to them: this is how identity survives a tracklet break with no stitching. A point
+   more than `reacquire_tight_mm` off the prediction (a ghost beside a hidden marker) is on
+   probation for `probation_frames` before it is reported;
 4. whenever fewer than three are measured, candidate triangles are searched (algorithms 4 and 5,
    then the template gate); a candidate that extends the tracked markers completes them, and with
    nothing tracked the best candidate starts a new identity, its sides from the translation
@@ -30,7 +32,8 @@ from qtm_live.pelvis import side
 from qtm_live.pelvis.candidates import Triangle, find_triangles
 from qtm_live.pelvis.evidence import SideEvidence
 from qtm_live.pelvis.majority_axis import majority_axis_ok
-from qtm_live.pelvis.reference import PelvisReference, cross3, triangle_axes
+from qtm_live.pelvis.motion import PelvisMotion
+from qtm_live.pelvis.reference import PelvisReference
 from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.window import PointWindow
 
@@ -100,14 +103,7 @@ class PelvisTracker:
         self.probation = np.zeros(3, np.int64)  # frames a re-acquired point has been on probation
         self.banned: dict[int, int] = {}  # keys shown not to be pelvis markers, until frame
         self.centres: deque[np.ndarray] = deque(maxlen=11)
-        self.spin = np.zeros(3)
-        self.anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._rigid_keys: np.ndarray | None = None
-        self._rigid_w = np.zeros(0)
-        self._anchor_w = np.zeros(0)
-        self._anchor_t = -(10**9)
-        self._prev_axes: np.ndarray | None = None
-        self._prev_axes_t = -(10**9)
+        self.motion = PelvisMotion(self.window, self.ref.scale, self.cfg)
         self.t = -1
 
     # -- helpers --------------------------------------------------------------------------
@@ -123,6 +119,9 @@ class PelvisTracker:
             return abs(d - self.lengths[k]) < 2.5 * self.tol.sd_distance_mm
         return abs(d - self._ref_len(i, j)) < (1.0 if strict else 2.0) * self.tol.side_mm
 
+    def _pelvis_slots(self) -> list[int]:
+        return [self.window.slot_of[int(k)] for k in self.keys if k >= 0 and int(k) in self.window.slot_of]
+
     def _learn_lengths(self, full: np.ndarray) -> None:
         d = np.array([np.linalg.norm(full[0] - full[1]), np.linalg.norm(full[0] - full[2]), np.linalg.norm(full[1] - full[2])])
         self.lengths = d if self.lengths is None else 0.9 * self.lengths + 0.1 * d
@@ -131,186 +130,6 @@ class PelvisTracker:
         r = self.ref
         table = {(0, 1): r.d_spine_left, (0, 2): r.d_spine_right, (1, 2): r.d_waists}
         return table[(min(i, j), max(i, j))] * self.size
-
-    def _neighbours(self, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions before and now of the keyed points seen in both of the last two frames
-        near the pelvis (hips, trunk, thighs): they carry the pelvis while it is hidden."""
-        w = self.window
-        if w.filled < 2:
-            return np.zeros((0, 3)), np.zeros((0, 3))
-        now, before = w.pos[w.row], w.pos[w.row_at(1)]
-        both = np.isfinite(now[:, 0]) & np.isfinite(before[:, 0])
-        d = np.linalg.norm(before - centre, axis=1)
-        near = both & (d < 450.0 * self.ref.scale)
-        near[self._pelvis_slots()] = False
-        return before[near].astype(np.float64), now[near].astype(np.float64)
-
-    def _pelvis_slots(self) -> list[int]:
-        return [self.window.slot_of[int(k)] for k in self.keys if k >= 0 and int(k) in self.window.slot_of]
-
-    def _learn_spin(self, full: np.ndarray) -> None:
-        """Angular velocity (rotation vector per frame, smoothed) from consecutive frames with
-        all three pelvis markers measured: the prior for the rotation nobody can see."""
-        axes = triangle_axes(full[0], full[1], full[2])
-        if self._prev_axes is not None and self._prev_axes_t == self.t - 1:
-            rv = _rotvec(axes @ self._prev_axes.T)
-            self.spin = 0.7 * self.spin + 0.3 * rv
-        self._prev_axes, self._prev_axes_t = axes, self.t
-
-    def _store_anchor(self, full: np.ndarray) -> None:
-        """At a frame with all three measured, remember the points that move rigidly with the
-        pelvis (their distances to the three pelvis markers steady over the window): while some
-        pelvis markers are hidden, their motion since then (not since the previous frame, so
-        errors do not add up) fixes what the visible markers cannot. Points that merely travel
-        with the body (noise riding along, swinging limbs) are not rigid and are left out."""
-        w = self.window
-        now = w.pos[w.row]
-        if self.t % 5 == 0 or self._rigid_keys is None:
-            near = np.isfinite(now[:, 0]) & (np.linalg.norm(now - full.mean(axis=0), axis=1) < 450.0 * self.ref.scale)
-            pel = self._pelvis_slots()
-            near[pel] = False
-            sl = np.flatnonzero(near)
-            keys = np.zeros(0, np.int64)
-            sds = np.zeros(0)
-            if len(sl) and len(pel) == 3:
-                hist = w.ordered(np.concatenate([np.array(pel), sl])).astype(np.float64)  # (F, 3 + m, 3)
-                d = np.linalg.norm(hist[:, 3:, None, :] - hist[:, None, :3, :], axis=-1)  # (F, m, 3)
-                seen = np.isfinite(d).all(axis=2)
-                cnt = seen.sum(axis=0)
-                with np.errstate(invalid="ignore"):
-                    sd = np.nanstd(np.where(seen[..., None], d, np.nan), axis=0).max(axis=1)
-                rigid = (cnt >= self.cfg.min_common_frames) & (sd < self.cfg.anchor_rigid_sd_mm * self.ref.scale)
-                # Too few rigid ones (a turn bends every joint): all of them, the fit's residual
-                # test then keeps those that moved together.
-                pick = rigid if rigid.sum() >= 3 else np.ones(len(sl), bool)
-                keys = w.slot_key[sl[pick]].copy()
-                sds = np.nan_to_num(sd[pick], nan=50.0)
-            self._rigid_keys = keys
-            # The steadier a point was, the more it says about the pelvis (weights ~ 1 / sd^2).
-            self._rigid_w = 1.0 / (sds + 2.0 * self.ref.scale) ** 2
-        keys = self._rigid_keys
-        slots = np.array([w.slot_of.get(int(k), -1) for k in keys], np.int64)
-        ok = slots >= 0
-        pos = now[np.maximum(slots, 0)].astype(np.float64) if len(slots) else np.zeros((0, 3))
-        ok &= np.isfinite(pos[:, 0]) if len(slots) else ok
-        self.anchor = (full.copy(), keys[ok], pos[ok])
-        self._anchor_w = self._rigid_w[ok]
-
-    def _anchor_pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Anchor positions, current positions and weights of the anchor's points seen now."""
-        if self.anchor is None:
-            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-        _, keys, before = self.anchor
-        w = self.window
-        now = w.pos[w.row]
-        slots = np.array([w.slot_of.get(int(k), -1) for k in keys], np.int64)
-        ok = slots >= 0
-        if ok.any():
-            cur = now[np.maximum(slots, 0)].astype(np.float64)
-            ok &= np.isfinite(cur[:, 0])
-        else:
-            cur = np.zeros((len(keys), 3))
-        return before[ok], cur[ok], self._anchor_w[ok]
-
-    def _predict_from_anchor(self, meas: list[np.ndarray | None], vis: list[int]) -> np.ndarray | None:
-        """The anchor triangle moved onto the visible markers, the rest of its motion from the
-        surrounding points (robust rigid fit); None when too few surrounding points remain."""
-        if self.anchor is None or self.t - self._anchor_t > self.cfg.coast_frames:
-            return None
-        tri0 = self.anchor[0]
-        nb0, nb1, nbw = self._anchor_pairs()
-        if len(vis) == 2:
-            a, b = vis
-            if len(nb0) < 3:
-                return None
-            rot = _min_rotation(tri0[b] - tri0[a], meas[b] - meas[a])
-            m0, m1 = 0.5 * (tri0[a] + tri0[b]), 0.5 * (meas[a] + meas[b])
-            tri = (tri0 - m0) @ rot.T + m1
-            nb = (nb0 - m0) @ rot.T + m1
-            axis = meas[b] - meas[a]
-            axis = axis / (np.linalg.norm(axis) + 1e-12)
-            keep = np.ones(len(nb), bool)
-            phi = 0.0
-            for _ in range(2):  # fit, drop the points that moved on their own, refit
-                u = nb[keep] - m1
-                v = nb1[keep] - m1
-                u -= np.outer(u @ axis, axis)
-                v -= np.outer(v @ axis, axis)
-                wk = nbw[keep]
-                phi = float(np.arctan2(np.sum(wk * (cross3(u, v) @ axis)), np.sum(wk * np.sum(u * v, axis=1))))
-                r = _rotmat(axis * phi)
-                res = np.linalg.norm((nb - m1) @ r.T + m1 - nb1, axis=1)
-                keep = res < self.cfg.anchor_fit_mm * self.ref.scale
-                if keep.sum() < 3:
-                    return None  # the points around move on their own: no better than the spin prior
-            r = _rotmat(axis * phi)
-            return (tri - m1) @ r.T + m1
-        src = nb0
-        dst = nb1
-        wts = nbw / max(float(nbw.max()), 1e-12) if len(nbw) else nbw
-        if len(vis) == 1:
-            src = np.concatenate([tri0[vis], nb0])
-            dst = np.concatenate([meas[vis[0]][None], nb1])
-            wts = np.concatenate([[10.0], wts])
-        if len(src) < 3:
-            return None
-        fit = _kabsch(src, dst, wts)
-        if fit is None:
-            return None
-        rot, tr = fit
-        res = np.linalg.norm(src @ rot.T + tr - dst, axis=1)
-        keep = res < self.cfg.anchor_fit_mm * self.ref.scale
-        if len(vis) == 1:
-            keep[0] = True
-        if keep.sum() < 3:
-            return None
-        if keep.sum() < len(keep):
-            fit = _kabsch(src[keep], dst[keep], wts[keep])
-            if fit is None:
-                return None
-            rot, tr = fit
-            res = np.linalg.norm(src[keep] @ rot.T + tr - dst[keep], axis=1)
-            if res.max() > self.cfg.anchor_fit_mm * self.ref.scale:
-                return None
-        out = tri0 @ rot.T + tr
-        if len(vis) == 1:
-            out += meas[vis[0]] - out[vis[0]]
-        return out
-
-    def _predict(self, meas: list[np.ndarray | None], learn: bool = True) -> np.ndarray:
-        """Positions of all three from the measured ones: from the anchor frame and the points
-        around the pelvis when enough of them are seen, else the previous estimate turned by the
-        last angular velocity (a decaying constant-spin prior) and then moved the least that puts
-        it on the visible markers (none visible: the median motion of the points around it)."""
-        prev = self.est
-        vis = [i for i in range(3) if meas[i] is not None]
-        if len(vis) == 3:
-            full = np.array(meas, dtype=np.float64)
-            if learn:  # not from a triangle holding a point still on probation
-                self._learn_spin(full)
-                self._learn_lengths(full)
-                self._store_anchor(full)
-                self._anchor_t = self.t
-            return full
-        self.spin *= 0.99
-        out = self._predict_from_anchor(meas, vis)
-        if out is None:
-            c = prev.mean(axis=0)
-            out = (prev - c) @ _rotmat(self.spin).T + c
-            if len(vis) == 2:
-                a, b = vis
-                rot = _min_rotation(out[b] - out[a], meas[b] - meas[a])
-                m0, m1 = 0.5 * (out[a] + out[b]), 0.5 * (meas[a] + meas[b])
-                out = (out - m0) @ rot.T + m1
-            elif len(vis) == 1:
-                out = out + (meas[vis[0]] - out[vis[0]])
-            else:
-                nb_before, nb_now = self._neighbours(c)
-                if len(nb_now):
-                    out = out + np.median(nb_now - nb_before, axis=0)
-        for i in vis:
-            out[i] = meas[i]
-        return out
 
     # -- the step -------------------------------------------------------------------------
     def step(self, keys: np.ndarray, pos: np.ndarray, labels: np.ndarray | None = None, label_index=None) -> PelvisResult:
@@ -374,7 +193,10 @@ class PelvisTracker:
                     pending[i], points[i] = points[i], -1
             elif self.probation[i]:
                 self._drop(i)
-        self.est = self._predict(meas, learn=max(pending) < 0)
+        learn = max(pending) < 0
+        self.est = self.motion.predict(self.t, self.est, meas, self._pelvis_slots(), learn)
+        if learn and all(m is not None for m in meas):
+            self._learn_lengths(self.est)
         # Re-acquire missing markers at their predicted positions.
         taken = {p for p in points + pending if p >= 0}
         for i in range(3):
@@ -609,54 +431,3 @@ class PelvisTracker:
             side_confidence=self.evidence.confidence if self.has_identity else 0.0,
             side_evidence=self.evidence.source if self.has_identity else "none",
         )
-
-
-def _rotvec(r: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix (small angles in practice)."""
-    angle = float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))
-    v = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    if angle < 1e-9:
-        return 0.5 * v
-    if angle > np.pi - 1e-3:  # a half turn between frames is no motion a body makes
-        return np.zeros(3)
-    return v * (angle / (2.0 * np.sin(angle)))
-
-
-def _rotmat(rv: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a rotation vector (Rodrigues)."""
-    angle = float(np.linalg.norm(rv))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = rv / angle
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * kx @ kx
-
-
-def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Weighted least-squares rigid motion (rot, t) with dst ~ src @ rot.T + t; None when the
-    points are (nearly) collinear, so the rotation about their line is unknown."""
-    w = w / w.sum()
-    cs, cd = w @ src, w @ dst
-    h = (src - cs).T @ ((dst - cd) * w[:, None])
-    u, sv, vt = np.linalg.svd(h)
-    if sv[1] < 1e-3 * max(sv[0], 1e-12):
-        return None
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return rot, cd - rot @ cs
-
-
-def _min_rotation(u0: np.ndarray, u1: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking direction u0 to direction u1 (Rodrigues)."""
-    a = u0 / (np.linalg.norm(u0) + 1e-12)
-    b = u1 / (np.linalg.norm(u1) + 1e-12)
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if c < -0.999999:  # opposite: any perpendicular axis
-        axis = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return 2.0 * np.outer(axis, axis) - np.eye(3)
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1.0 + c)

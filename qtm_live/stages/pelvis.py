@@ -6,7 +6,9 @@ labellers downstream) and publishes
 
     meta["pelvis"] = {"state": "found" | "searching" | "lost",
                       "points": [i_spine, i_lwaist, i_rwaist],   # this frame's indices, -1 absent
-                      "track_ids": [...],                         # identity keys' track/trajectory ids
+                      "track_ids": [...],   # the identity followed per marker: stitched track id,
+                      "id_kinds": [...],    # or source trajectory id without stitching ("track" /
+                                            # "trajectory" / "none"), kept while hidden
                       "side_confidence": float, "side_evidence": str,
                       "positions": (3, 3) float64 or None,        # measured or carried, mm
                       "measured": int, "age_frames": int}
@@ -141,10 +143,12 @@ class PelvisStage(Stage):
         points = [int(usable[i]) if i >= 0 else -1 for i in res.points]
         # Keys back to the ids they came from: even keys are track ids, odd trajectory ids.
         ids = [(-1 if k < 0 else (k // 2 if k % 2 == 0 else (k - 1) // 2)) for k in res.keys]
+        kinds = ["none" if k < 0 else ("track" if k % 2 == 0 else "trajectory") for k in res.keys]
         meta = {
             "state": res.state,
             "points": points,
             "track_ids": ids,
+            "id_kinds": kinds,
             "side_confidence": float(res.side_confidence),
             "side_evidence": res.side_evidence,
             "positions": None if res.positions is None else res.positions.copy(),
