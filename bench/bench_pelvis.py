@@ -40,7 +40,9 @@ REAL = ("qualisys_gait_cgm2_1_swimmer21.c3d", "qualisys_isb_200hz_swimmer21.c3d"
 SHARED = ROOT.parent / "shared" / "data" / "c3d"
 
 
-def run_take(sc: scenarios.Scenario, ms, upstream: list[str]) -> tuple[scoring.PelvisScore, np.ndarray]:
+def run_take(
+    sc: scenarios.Scenario, ms, upstream: list[str]
+) -> tuple[scoring.PelvisScore, np.ndarray]:
     ctx = StageContext(markerset=ms, rate=sc.rate, calibration=sc.calibration)
     pre = [build_stage(name, {}, ctx) for name in upstream]
     pelvis = build_stage("pelvis", {}, ctx)
@@ -55,7 +57,9 @@ def run_take(sc: scenarios.Scenario, ms, upstream: list[str]) -> tuple[scoring.P
         outs.append(o)
     roles = tuple(ms.index[n] for n in scenarios.PELVIS_NAMES)
     # Upstream stages keep the points (they flag, not drop), so the truth per point still holds.
-    return scoring.score(outs, sc.point_truth, sc.pelvis_true, roles, pelvis.ref, sc.rate), np.array(cost)
+    return scoring.score(
+        outs, sc.point_truth, sc.pelvis_true, roles, pelvis.ref, sc.rate
+    ), np.array(cost)
 
 
 def takes(quick: bool, ms, which: str = "default"):
@@ -80,12 +84,16 @@ def takes(quick: bool, ms, which: str = "default"):
         cal = rec.slice_frames(0, rec.n_frames // 3)
         seeds = (1,) if quick else (1, 2, 3)
         for seed in seeds:
-            sc = scenarios.from_synth(corrupt_recording(rec, seed=seed, reorient=True, markerset=ms), ms,
-                                      f"{name.split('_swimmer')[0]}/corrupt{seed}")
+            sc = scenarios.from_synth(
+                corrupt_recording(rec, seed=seed, reorient=True, markerset=ms),
+                ms,
+                f"{name.split('_swimmer')[0]}/corrupt{seed}",
+            )
             sc.calibration = cal
             yield sc
-            yield scenarios.from_labelled(rec, ms, seed, calibration=cal,
-                                          name=f"{name.split('_swimmer')[0]}/tumble{seed}")
+            yield scenarios.from_labelled(
+                rec, ms, seed, calibration=cal, name=f"{name.split('_swimmer')[0]}/tumble{seed}"
+            )
 
 
 def cost_take(ms, seconds: float) -> list:
@@ -112,43 +120,76 @@ def time_frames(frames, ms) -> tuple[np.ndarray, np.ndarray]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="3 synthetic takes and one corruption per real take")
-    ap.add_argument("--set", default="default", choices=("default", "heldout"), help="synthetic take set")
-    ap.add_argument("--upstream", default="", help="comma-separated stages to run before pelvis (e.g. stitch)")
+    ap.add_argument(
+        "--quick", action="store_true", help="3 synthetic takes and one corruption per real take"
+    )
+    ap.add_argument(
+        "--set", default="default", choices=("default", "heldout"), help="synthetic take set"
+    )
+    ap.add_argument(
+        "--upstream", default="", help="comma-separated stages to run before pelvis (e.g. stitch)"
+    )
     args = ap.parse_args(argv)
     ms = load_markerset()
     upstream = [s for s in args.upstream.split(",") if s]
-    print(f"{'take':34s} {'frames':>6s} {'found<=0.3s':>12s} {'labels ok':>10s} {'false':>7s} "
-          f"{'heading<5':>9s} {'body<5':>7s} {'3 seen<5':>8s} {'carried':>7s} {'cost med/p99 ms':>16s}")
-    totals = {k: 0 for k in ("cases", "found", "rep", "right", "false", "frames", "al", "h", "b", "ff", "fw")}
+    print(
+        f"{'take':34s} {'frames':>6s} {'found<=0.3s':>12s} {'labels ok':>10s} {'false':>7s} "
+        f"{'heading<5':>9s} {'body<5':>7s} {'3 seen<5':>8s} {'carried':>7s} {'cost med/p99 ms':>16s}"
+    )
+    totals = {
+        k: 0
+        for k in ("cases", "found", "rep", "right", "false", "frames", "al", "h", "b", "ff", "fw")
+    }
     worst = {"found": 1.0, "right": 1.0, "false": 0.0, "h": 1.0, "b": 1.0}
     for sc in takes(args.quick, ms, args.set):
         s, cost = run_take(sc, ms, upstream)
         found = f"{s.cases_found}/{s.cases} {100 * s.found_rate:5.1f}%" if s.cases else "0/0"
-        print(f"{sc.name:34s} {s.frames:6d} {found:>12s} {100 * s.labels_right_rate:9.2f}% "
-              f"{100 * s.false_rate:6.2f}% {100 * s.heading_rate:8.2f}% {100 * s.body_rate:6.2f}% "
-              f"{100 * s.full_rate:7.2f}% {100 * s.partial_share:6.1f}% "
-              f"{1e3 * np.median(cost):7.2f}/{1e3 * np.percentile(cost, 99):.2f}")
-        for k, v in (("cases", s.cases), ("found", s.cases_found), ("rep", s.frames_reported),
-                     ("right", s.frames_labels_right), ("false", s.frames_false), ("frames", s.frames),
-                     ("al", s.align_frames), ("h", s.heading_within), ("b", s.body_within),
-                     ("ff", s.full_frames), ("fw", s.full_within)):
+        print(
+            f"{sc.name:34s} {s.frames:6d} {found:>12s} {100 * s.labels_right_rate:9.2f}% "
+            f"{100 * s.false_rate:6.2f}% {100 * s.heading_rate:8.2f}% {100 * s.body_rate:6.2f}% "
+            f"{100 * s.full_rate:7.2f}% {100 * s.partial_share:6.1f}% "
+            f"{1e3 * np.median(cost):7.2f}/{1e3 * np.percentile(cost, 99):.2f}"
+        )
+        for k, v in (
+            ("cases", s.cases),
+            ("found", s.cases_found),
+            ("rep", s.frames_reported),
+            ("right", s.frames_labels_right),
+            ("false", s.frames_false),
+            ("frames", s.frames),
+            ("al", s.align_frames),
+            ("h", s.heading_within),
+            ("b", s.body_within),
+            ("ff", s.full_frames),
+            ("fw", s.full_within),
+        ):
             totals[k] += v
-        for k, v in (("found", s.found_rate), ("right", s.labels_right_rate), ("h", s.heading_rate), ("b", s.body_rate)):
+        for k, v in (
+            ("found", s.found_rate),
+            ("right", s.labels_right_rate),
+            ("h", s.heading_rate),
+            ("b", s.body_rate),
+        ):
             if np.isfinite(v):
                 worst[k] = min(worst[k], v)
         worst["false"] = max(worst["false"], s.false_rate)
     t = totals
-    print(f"{'ALL':34s} {t['frames']:6d} {t['found']}/{t['cases']} {100 * t['found'] / max(t['cases'], 1):5.1f}% "
-          f"{100 * t['right'] / max(t['rep'], 1):9.2f}% {100 * t['false'] / max(t['frames'], 1):6.2f}% "
-          f"{100 * t['h'] / max(t['al'], 1):8.2f}% {100 * t['b'] / max(t['al'], 1):6.2f}% "
-          f"{100 * t['fw'] / max(t['ff'], 1):7.2f}% {100 * (1 - t['ff'] / max(t['al'], 1)):6.1f}%")
-    print(f"worst take: found {100 * worst['found']:.1f}%  labels {100 * worst['right']:.2f}%  "
-          f"false {100 * worst['false']:.3f}%  heading {100 * worst['h']:.2f}%  body {100 * worst['b']:.2f}%")
+    print(
+        f"{'ALL':34s} {t['frames']:6d} {t['found']}/{t['cases']} {100 * t['found'] / max(t['cases'], 1):5.1f}% "
+        f"{100 * t['right'] / max(t['rep'], 1):9.2f}% {100 * t['false'] / max(t['frames'], 1):6.2f}% "
+        f"{100 * t['h'] / max(t['al'], 1):8.2f}% {100 * t['b'] / max(t['al'], 1):6.2f}% "
+        f"{100 * t['fw'] / max(t['ff'], 1):7.2f}% {100 * (1 - t['ff'] / max(t['al'], 1)):6.1f}%"
+    )
+    print(
+        f"worst take: found {100 * worst['found']:.1f}%  labels {100 * worst['right']:.2f}%  "
+        f"false {100 * worst['false']:.3f}%  heading {100 * worst['h']:.2f}%  body {100 * worst['b']:.2f}%"
+    )
     frames = cost_take(ms, 6.0 if args.quick else 15.0)
     wall, cpu = time_frames(frames, ms)
-    print(f"cost, 21 markers + 30 noise points, {len(frames)} frames: wall median {np.median(wall):.3f} ms "
-          f"p99 {np.percentile(wall, 99):.3f} ms; thread CPU median {np.median(cpu):.3f} ms p99 {np.percentile(cpu, 99):.3f} ms")
+    print(
+        f"cost, 21 markers + 30 noise points, {len(frames)} frames: wall median {np.median(wall):.3f} ms "
+        f"p99 {np.percentile(wall, 99):.3f} ms; thread CPU median {np.median(cpu):.3f} ms p99 {np.percentile(cpu, 99):.3f} ms"
+    )
     return 0
 
 

@@ -61,7 +61,9 @@ def test_body_mode_brings_the_body_upright():
     centre = MS.tpose_array[list(ROLES)].mean(axis=0)
     for i, label in enumerate(tr):
         if label >= 0:
-            np.testing.assert_allclose(upright[i], MS.tpose_array[label] - centre, atol=8.0)  # 0.5 mm jitter x 0.8 m lever
+            np.testing.assert_allclose(
+                upright[i], MS.tpose_array[label] - centre, atol=8.0
+            )  # 0.5 mm jitter x 0.8 m lever
 
 
 def test_carried_transform_follows_the_visible_motion():
@@ -76,7 +78,9 @@ def test_carried_transform_follows_the_visible_motion():
     from qtm_live.pelvis.alignment import body_transform
     from qtm_live.pelvis.reference import reference_from_markerset
 
-    rot = Rotation.from_euler("xyz", [170 + 0.3 * 100, 40 + 0.2 * 100, 0.5 * 100], degrees=True).as_matrix()
+    rot = Rotation.from_euler(
+        "xyz", [170 + 0.3 * 100, 40 + 0.2 * 100, 0.5 * 100], degrees=True
+    ).as_matrix()
     p = MS.tpose_array @ rot.T + np.array([500.0, 0.0, 2000.0])
     true_t = body_transform(*(p[r] for r in ROLES), reference_from_markerset(MS))
     assert rotation_error_deg(true_t, t_later) < 5.0

@@ -49,7 +49,12 @@ def test_markerset_reference_is_the_swimmer_pelvis():
 def test_calibration_of_the_tpose_gives_the_markerset_reference():
     rot = Rotation.from_euler("xyz", [170, 20, 60], degrees=True).as_matrix()
     frames = np.stack([posed(rot, (0, 0, 0)), posed(rot, (10, 0, 0))]).astype(np.float32)
-    rec = Recording(labels=list(MS.labels), rate=100.0, positions=frames, residuals=np.zeros((2, 21), np.float32))
+    rec = Recording(
+        labels=list(MS.labels),
+        rate=100.0,
+        positions=frames,
+        residuals=np.zeros((2, 21), np.float32),
+    )
     cal = reference_from_calibration(rec, MS)
     assert cal.scale == pytest.approx(1.0)
     np.testing.assert_allclose(cal.tilt, REF.tilt, atol=1e-6)
@@ -58,8 +63,12 @@ def test_calibration_of_the_tpose_gives_the_markerset_reference():
 
 def test_calibration_missing_a_pelvis_marker_is_a_config_error():
     labels = [n if n != "SPINE" else "SACR" for n in MS.labels]
-    rec = Recording(labels=labels, rate=100.0, positions=MS.tpose_array[None].astype(np.float32),
-                    residuals=np.zeros((1, 21), np.float32))
+    rec = Recording(
+        labels=labels,
+        rate=100.0,
+        positions=MS.tpose_array[None].astype(np.float32),
+        residuals=np.zeros((1, 21), np.float32),
+    )
     with pytest.raises(ConfigError, match="SPINE"):
         reference_from_calibration(rec, MS)
 
@@ -81,7 +90,9 @@ def _window_of(frames: list[np.ndarray]) -> tuple[PointWindow, np.ndarray]:
     return w, slots
 
 
-def _moving_body(n: int, rng, wobble_marker: int | None = None, extra: np.ndarray | None = None) -> list[np.ndarray]:
+def _moving_body(
+    n: int, rng, wobble_marker: int | None = None, extra: np.ndarray | None = None
+) -> list[np.ndarray]:
     out = []
     for t in range(n):
         rot = Rotation.from_euler("xyz", [90 + 2 * t, 10, 3 * t], degrees=True).as_matrix()
@@ -146,8 +157,11 @@ def test_majority_axis_rejects_a_waist_line_along_the_body():
     ok, why = majority_axis_ok(w, tri, Tolerances(), max_points=25)
     assert ok, why
     # Lay the "waists" along the body's long axis: LHEAD and an ankle as fake waists.
-    fake = tri.__class__(slots=(int(slots[S]), int(slots[I["LHEAD"]]), int(slots[I["LANKLE"]])), cost=0.0,
-                         common_rows=tri.common_rows)
+    fake = tri.__class__(
+        slots=(int(slots[S]), int(slots[I["LHEAD"]]), int(slots[I["LANKLE"]])),
+        cost=0.0,
+        common_rows=tri.common_rows,
+    )
     ok, why = majority_axis_ok(w, fake, Tolerances(), max_points=25)
     assert not ok and "majority axis" in why
 
@@ -163,7 +177,9 @@ def test_majority_axis_not_applied_on_noisy_frames():
 
 
 # -- side evidence ---------------------------------------------------------------------------
-@pytest.mark.parametrize("euler", [(0, 0, 0), (180, 0, 0), (90, 0, 45), (0, 90, 0), (0, -90, 130), (37, 151, -80)])
+@pytest.mark.parametrize(
+    "euler", [(0, 0, 0), (180, 0, 0), (90, 0, 45), (0, 90, 0), (0, -90, 130), (37, 151, -80)]
+)
 def test_template_chirality_tells_left_without_history(euler):
     rot = Rotation.from_euler("xyz", euler, degrees=True).as_matrix()
     p = posed(rot)
@@ -238,16 +254,26 @@ def test_heading_faces_plus_x_upright_and_upside_down(psi):
     # Faces +x, the pelvis centre at x = y = 0, heights kept.
     np.testing.assert_allclose(aligned[:, 2], p[:, 2], atol=1e-9)
     np.testing.assert_allclose(aligned[[S, L, R], :2].mean(axis=0), 0.0, atol=1e-9)
-    np.testing.assert_allclose(aligned[:, :2], MS.tpose_array[:, :2] - MS.tpose_array[[S, L, R], :2].mean(axis=0), atol=1e-6)
+    np.testing.assert_allclose(
+        aligned[:, :2],
+        MS.tpose_array[:, :2] - MS.tpose_array[[S, L, R], :2].mean(axis=0),
+        atol=1e-6,
+    )
     # Head down (a half turn about the waist line) and prone swimming head first along the
     # heading (a quarter turn) keep the heading: it follows the waist line.
     for pitch in (180.0, 90.0, -60.0):
         q = posed(rz @ Rotation.from_euler("y", pitch, degrees=True).as_matrix())
-        assert rotation_error_deg(heading_transform(q[S], q[L], q[R], REF), t) == pytest.approx(0.0, abs=1e-6)
+        assert rotation_error_deg(heading_transform(q[S], q[L], q[R], REF), t) == pytest.approx(
+            0.0, abs=1e-6
+        )
 
 
 def test_heading_of_a_swimmer_on_the_side_uses_the_forward_axis():
-    rot = Rotation.from_euler("xyz", [90, 0, 0], degrees=True).as_matrix()  # rolled: waist line vertical
+    rot = Rotation.from_euler(
+        "xyz", [90, 0, 0], degrees=True
+    ).as_matrix()  # rolled: waist line vertical
     p = posed(rot)
     forward = rot[:, 0]
-    assert np.degrees(heading_angle(p[S], p[L], p[R], REF)) == pytest.approx(np.degrees(np.arctan2(forward[1], forward[0])), abs=1e-6)
+    assert np.degrees(heading_angle(p[S], p[L], p[R], REF)) == pytest.approx(
+        np.degrees(np.arctan2(forward[1], forward[0])), abs=1e-6
+    )

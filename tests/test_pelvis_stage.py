@@ -20,8 +20,18 @@ ROLES = tuple(MS.index[n] for n in scenarios.PELVIS_NAMES)
 S, L, R = ROLES
 
 
-def body_stream(n: int, rate: float = 100.0, seed: int = 0, hide=(), hide_from=0, hide_to=0, new_ids_after=None,
-                n_noise: int = 10, positions=None, extra=None):
+def body_stream(
+    n: int,
+    rate: float = 100.0,
+    seed: int = 0,
+    hide=(),
+    hide_from=0,
+    hide_to=0,
+    new_ids_after=None,
+    n_noise: int = 10,
+    positions=None,
+    extra=None,
+):
     """A T-pose body turning through odd attitudes, with noise points; pelvis markers in `hide`
     are absent on frames [hide_from, hide_to) and come back under new ids after `new_ids_after`.
     `positions` replaces the T-pose; `extra(t, body)` returns more noise points for frame t
@@ -31,7 +41,9 @@ def body_stream(n: int, rate: float = 100.0, seed: int = 0, hide=(), hide_from=0
     frames, truth = [], []
     noise = rng.normal(scale=700.0, size=(n_noise, 3))
     for t in range(n):
-        rot = Rotation.from_euler("xyz", [170 + 0.3 * t, 40 + 0.2 * t, 0.5 * t], degrees=True).as_matrix()
+        rot = Rotation.from_euler(
+            "xyz", [170 + 0.3 * t, 40 + 0.2 * t, 0.5 * t], degrees=True
+        ).as_matrix()
         base = MS.tpose_array if positions is None else positions
         body = base @ rot.T + np.array([5.0 * t, 0.0, 2000.0]) + rng.normal(scale=0.5, size=(21, 3))
         ids = np.arange(21)
@@ -40,12 +52,18 @@ def body_stream(n: int, rate: float = 100.0, seed: int = 0, hide=(), hide_from=0
         keep = np.ones(21, bool)
         if hide_from <= t < hide_to:
             keep[list(hide)] = False
-        more = np.zeros((0, 3)) if extra is None else np.asarray(extra(t, body), float).reshape(-1, 3)
+        more = (
+            np.zeros((0, 3)) if extra is None else np.asarray(extra(t, body), float).reshape(-1, 3)
+        )
         pts = np.concatenate([body[keep], noise + body.mean(axis=0), more])
-        pid = np.concatenate([ids[keep], 1000 + np.arange(n_noise), 5000 + 10 * (t // 10) + np.arange(len(more))])
+        pid = np.concatenate(
+            [ids[keep], 1000 + np.arange(n_noise), 5000 + 10 * (t // 10) + np.arange(len(more))]
+        )
         tr = np.concatenate([np.arange(21)[keep], np.full(n_noise + len(more), -1)])
         order = rng.permutation(len(pid))
-        frames.append(Frame(number=t, timestamp_us=int(t * 1e6 / rate), positions=pts[order], ids=pid[order]))
+        frames.append(
+            Frame(number=t, timestamp_us=int(t * 1e6 / rate), positions=pts[order], ids=pid[order])
+        )
         truth.append(tr[order])
     return frames, truth
 
@@ -112,7 +130,10 @@ def test_flagged_points_are_ignored():
 def test_stitched_track_ids_carry_the_identity():
     frames, truth = body_stream(80, hide=(L,), hide_from=40, hide_to=45, new_ids_after=45)
     # A perfect stitcher: the marker index is the track id; noise gets its own.
-    stitched = [f.evolve(track_ids=np.where(tr >= 0, tr, 500 + np.arange(len(tr)))) for f, tr in zip(frames, truth)]
+    stitched = [
+        f.evolve(track_ids=np.where(tr >= 0, tr, 500 + np.arange(len(tr))))
+        for f, tr in zip(frames, truth)
+    ]
     outs = run(PelvisStage(context=StageContext(markerset=MS)), stitched)
     assert outs[-1].meta["pelvis"]["track_ids"] == list(ROLES)
     assert outs[-1].meta["pelvis"]["id_kinds"] == ["track"] * 3
@@ -140,10 +161,17 @@ def test_lost_then_refound_with_sides_kept():
     assert states[80] == "found" and outs[80].meta["pelvis"]["measured"] == 0  # coasting
     assert states[130] == "lost"
     assert outs[130].meta["pelvis"]["positions"] is not None  # held for the labeller
-    back = next(i for i in range(140, 220) if states[i] == "found" and outs[i].meta["pelvis"]["measured"] == 3)
+    back = next(
+        i
+        for i in range(140, 220)
+        if states[i] == "found" and outs[i].meta["pelvis"]["measured"] == 3
+    )
     assert back - 140 <= 30
     assert roles_of(outs[back], truth[back]) == list(ROLES)
-    assert "translation" in outs[back].meta["pelvis"]["side_evidence"] or "template" in outs[back].meta["pelvis"]["side_evidence"]
+    assert (
+        "translation" in outs[back].meta["pelvis"]["side_evidence"]
+        or "template" in outs[back].meta["pelvis"]["side_evidence"]
+    )
 
 
 def test_synthetic_take_figures():
@@ -152,14 +180,18 @@ def test_synthetic_take_figures():
     take = generate_take(["front_crawl", "turn", "backstroke"], [2.0, 1.5, 2.0], seed=11)
     sc = scenarios.from_synth(take, MS)
     stage = PelvisStage(context=StageContext(markerset=MS, rate=sc.rate))
-    s = scoring.score(run(stage, sc.frames), sc.point_truth, sc.pelvis_true, ROLES, stage.ref, sc.rate)
+    s = scoring.score(
+        run(stage, sc.frames), sc.point_truth, sc.pelvis_true, ROLES, stage.ref, sc.rate
+    )
     assert s.frames_reported > 0.8 * s.frames
     assert s.labels_right_rate >= 0.995
     assert s.frames_false == 0
     assert s.body_rate >= 0.98 and s.heading_rate >= 0.98
 
 
-@pytest.mark.parametrize("name", ["qualisys_gait_cgm2_1_swimmer21.c3d", "qualisys_isb_200hz_swimmer21.c3d"])
+@pytest.mark.parametrize(
+    "name", ["qualisys_gait_cgm2_1_swimmer21.c3d", "qualisys_isb_200hz_swimmer21.c3d"]
+)
 def test_corrupted_real_take_with_calibration(shared_c3d, name):
     rec = read_c3d(shared_c3d(name))
     cal = rec.slice_frames(0, rec.n_frames // 3)
@@ -167,7 +199,9 @@ def test_corrupted_real_take_with_calibration(shared_c3d, name):
     stage = PelvisStage(context=StageContext(markerset=MS, rate=rec.rate, calibration=cal))
     assert stage.ref.source.startswith("calibration")
     assert not stage.ref.spine_dominant  # ASIS waists: the thesis's spine-angle rule is off
-    s = scoring.score(run(stage, sc.frames), sc.point_truth, sc.pelvis_true, ROLES, stage.ref, sc.rate)
+    s = scoring.score(
+        run(stage, sc.frames), sc.point_truth, sc.pelvis_true, ROLES, stage.ref, sc.rate
+    )
     assert s.frames_reported > 0.5 * s.frames
     assert s.labels_right_rate >= 0.995
     assert s.frames_false == 0
@@ -230,7 +264,9 @@ def test_stom_is_not_taken_for_a_hidden_spine():
         assert MS.index["STOM"] not in roles_of(o, tr)
     # The same body with SPINE visible is found, with SPINE as the apex.
     frames, truth = body_stream(60, positions=pos)
-    assert roles_of(run(PelvisStage(context=StageContext(markerset=MS)), frames)[-1], truth[-1]) == list(ROLES)
+    assert roles_of(
+        run(PelvisStage(context=StageContext(markerset=MS)), frames)[-1], truth[-1]
+    ) == list(ROLES)
 
 
 def test_a_flickering_ghost_beside_a_hidden_waist_is_not_taken_for_it():

@@ -32,7 +32,15 @@ from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.tracker import PelvisResult, PelvisTracker, TrackerConfig
 
 __all__ = [
-    "PelvisReference", "PelvisResult", "PelvisTracker", "Tolerances", "TrackerConfig",
-    "body_transform", "heading_transform", "reference_from_calibration", "reference_from_markerset",
-    "rotation_error_deg", "transform_for",
+    "PelvisReference",
+    "PelvisResult",
+    "PelvisTracker",
+    "Tolerances",
+    "TrackerConfig",
+    "body_transform",
+    "heading_transform",
+    "reference_from_calibration",
+    "reference_from_markerset",
+    "rotation_error_deg",
+    "transform_for",
 ]

@@ -31,7 +31,9 @@ def pelvis_centre(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndar
     return (np.asarray(s, float) + np.asarray(left, float) + np.asarray(right, float)) / 3.0
 
 
-def body_transform(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference) -> np.ndarray:
+def body_transform(
+    s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference
+) -> np.ndarray:
     """World -> body frame of the pelvis."""
     s, left, right = (np.asarray(p, np.float64) for p in (s, left, right))
     axes = body_axes(s, left, right, ref)
@@ -41,7 +43,9 @@ def body_transform(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: Pelv
     return t
 
 
-def heading_angle(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference) -> float:
+def heading_angle(
+    s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference
+) -> float:
     """Azimuth (rad, about world +z from +x) the swimmer faces."""
     s, left, right = (np.asarray(p, np.float64) for p in (s, left, right))
     axes = body_axes(s, left, right, ref)
@@ -53,7 +57,9 @@ def heading_angle(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: Pelvi
     return float(np.arctan2(face[1], face[0]))
 
 
-def heading_transform(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference) -> np.ndarray:
+def heading_transform(
+    s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference
+) -> np.ndarray:
     """World -> heading frame: rotate about +z by minus the heading, pelvis centre at x=y=0."""
     a = -heading_angle(s, left, right, ref)
     c, si = np.cos(a), np.sin(a)
@@ -65,7 +71,9 @@ def heading_transform(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: P
     return t
 
 
-def transform_for(mode: str, s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference) -> np.ndarray:
+def transform_for(
+    mode: str, s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference
+) -> np.ndarray:
     if mode == "body":
         return body_transform(s, left, right, ref)
     if mode == "heading":

@@ -112,6 +112,7 @@ def find_triangles(
     with np.errstate(invalid="ignore"):
         ang_mean = np.nanmean(ang, axis=0)
         ang_sd = np.nanstd(ang, axis=0)
+
     # Side lengths (window means): opposite A is BC, etc.
     def mean_len(p, q):
         d = np.where(both, np.linalg.norm(p - q, axis=-1), np.nan)
@@ -132,10 +133,13 @@ def find_triangles(
     m_sp, m_w = ref.angles[0], 0.5 * (ref.angles[1] + ref.angles[2])
     size = np.clip(sides.sum(axis=-1) / (2.0 * sw + ww), k_lo, k_hi)  # (T, 3 choices)
     fit = (
-        np.abs(sides[..., 0] - sw * size) + np.abs(sides[..., 1] - sw * size) + np.abs(sides[..., 2] - ww * size)
+        np.abs(sides[..., 0] - sw * size)
+        + np.abs(sides[..., 1] - sw * size)
+        + np.abs(sides[..., 2] - ww * size)
     ) / tol.side_mm + (
         np.abs(ang_mean - m_sp) / tol.spine_angle_deg
-        + (np.abs(ang_mean[:, others[:, 0]] - m_w) + np.abs(ang_mean[:, others[:, 1]] - m_w)) / tol.waist_angle_deg
+        + (np.abs(ang_mean[:, others[:, 0]] - m_w) + np.abs(ang_mean[:, others[:, 1]] - m_w))
+        / tol.waist_angle_deg
     )
     if ref.spine_dominant:
         spine = np.argmax(ang_mean, axis=1)
@@ -154,8 +158,14 @@ def find_triangles(
         good &= th_sp > th_w1 + th_w2
     # Table 4-2: comparison with the marker set (or calibration) values.
     good &= np.abs(th_sp - m_sp) < tol.spine_angle_deg
-    good &= (np.abs(th_w1 - m_w) < tol.waist_angle_deg) & (np.abs(th_w2 - m_w) < tol.waist_angle_deg)
-    good &= (np.abs(d1 - sw_k) < tol.side_mm) & (np.abs(d2 - sw_k) < tol.side_mm) & (np.abs(dw - ww_k) < tol.side_mm)
+    good &= (np.abs(th_w1 - m_w) < tol.waist_angle_deg) & (
+        np.abs(th_w2 - m_w) < tol.waist_angle_deg
+    )
+    good &= (
+        (np.abs(d1 - sw_k) < tol.side_mm)
+        & (np.abs(d2 - sw_k) < tol.side_mm)
+        & (np.abs(dw - ww_k) < tol.side_mm)
+    )
     cost = (
         (np.abs(d1 - sw_k) + np.abs(d2 - sw_k) + np.abs(dw - ww_k)) / tol.side_mm
         + np.abs(th_sp - m_sp) / tol.spine_angle_deg

@@ -25,7 +25,9 @@ def _perp_dev_deg(v: np.ndarray, axis: np.ndarray) -> float:
     return 90.0 - float(np.degrees(np.arccos(np.clip(c, 0.0, 1.0))))
 
 
-def majority_axis_ok(window: PointWindow, tri: Triangle, tol: Tolerances, max_points: int = 25) -> tuple[bool, str]:
+def majority_axis_ok(
+    window: PointWindow, tri: Triangle, tol: Tolerances, max_points: int = 25
+) -> tuple[bool, str]:
     """Whether the triangle passes the four majority-axis criteria, and the first that failed.
 
     The axis means something only on a frame with few noise points: when even the emptiest
@@ -42,7 +44,10 @@ def majority_axis_ok(window: PointWindow, tri: Triangle, tol: Tolerances, max_po
     if len(body) < 6:
         return True, "too few points for the majority axis: not applied"
     if len(body) > max_points:
-        return True, f"{len(body)} points near the candidate, too noisy for the majority axis: not applied"
+        return (
+            True,
+            f"{len(body)} points near the candidate, too noisy for the majority axis: not applied",
+        )
     centroid = body.mean(axis=0)
     # First principal component: the eigenvector of the largest covariance eigenvalue.
     _, vecs = np.linalg.eigh(np.cov((body - centroid).T))

@@ -70,20 +70,28 @@ class PelvisMotion:
         w = self.window
         now = w.pos[w.row]
         if self.t % 5 == 0 or self._rigid_keys is None:
-            near = np.isfinite(now[:, 0]) & (np.linalg.norm(now - full.mean(axis=0), axis=1) < 450.0 * self.scale)
+            near = np.isfinite(now[:, 0]) & (
+                np.linalg.norm(now - full.mean(axis=0), axis=1) < 450.0 * self.scale
+            )
             pel = self._pelvis_slots()
             near[pel] = False
             sl = np.flatnonzero(near)
             keys = np.zeros(0, np.int64)
             sds = np.zeros(0)
             if len(sl) and len(pel) == 3:
-                hist = w.ordered(np.concatenate([np.array(pel), sl])).astype(np.float64)  # (F, 3 + m, 3)
-                d = np.linalg.norm(hist[:, 3:, None, :] - hist[:, None, :3, :], axis=-1)  # (F, m, 3)
+                hist = w.ordered(np.concatenate([np.array(pel), sl])).astype(
+                    np.float64
+                )  # (F, 3 + m, 3)
+                d = np.linalg.norm(
+                    hist[:, 3:, None, :] - hist[:, None, :3, :], axis=-1
+                )  # (F, m, 3)
                 seen = np.isfinite(d).all(axis=2)
                 cnt = seen.sum(axis=0)
                 with np.errstate(invalid="ignore"):
                     sd = np.nanstd(np.where(seen[..., None], d, np.nan), axis=0).max(axis=1)
-                rigid = (cnt >= self.cfg.min_common_frames) & (sd < self.cfg.anchor_rigid_sd_mm * self.scale)
+                rigid = (cnt >= self.cfg.min_common_frames) & (
+                    sd < self.cfg.anchor_rigid_sd_mm * self.scale
+                )
                 # Too few rigid ones (a turn bends every joint): all of them, the fit's residual
                 # test then keeps those that moved together.
                 pick = rigid if rigid.sum() >= 3 else np.ones(len(sl), bool)
@@ -116,7 +124,9 @@ class PelvisMotion:
             cur = np.zeros((len(keys), 3))
         return before[ok], cur[ok], self._anchor_w[ok]
 
-    def _predict_from_anchor(self, meas: list[np.ndarray | None], vis: list[int]) -> np.ndarray | None:
+    def _predict_from_anchor(
+        self, meas: list[np.ndarray | None], vis: list[int]
+    ) -> np.ndarray | None:
         """The anchor triangle moved onto the visible markers, the rest of its motion from the
         surrounding points (robust rigid fit); None when too few surrounding points remain."""
         if self.anchor is None or self.t - self._anchor_t > self.cfg.coast_frames:
@@ -141,12 +151,18 @@ class PelvisMotion:
                 u -= np.outer(u @ axis, axis)
                 v -= np.outer(v @ axis, axis)
                 wk = nbw[keep]
-                phi = float(np.arctan2(np.sum(wk * (cross3(u, v) @ axis)), np.sum(wk * np.sum(u * v, axis=1))))
+                phi = float(
+                    np.arctan2(
+                        np.sum(wk * (cross3(u, v) @ axis)), np.sum(wk * np.sum(u * v, axis=1))
+                    )
+                )
                 r = _rotmat(axis * phi)
                 res = np.linalg.norm((nb - m1) @ r.T + m1 - nb1, axis=1)
                 keep = res < self.cfg.anchor_fit_mm * self.scale
                 if keep.sum() < 3:
-                    return None  # the points around move on their own: no better than the spin prior
+                    return (
+                        None  # the points around move on their own: no better than the spin prior
+                    )
             r = _rotmat(axis * phi)
             return (tri - m1) @ r.T + m1
         src = nb0
@@ -182,7 +198,12 @@ class PelvisMotion:
         return out
 
     def predict(
-        self, t: int, prev: np.ndarray, meas: list[np.ndarray | None], pelvis_slots: list[int], learn: bool = True
+        self,
+        t: int,
+        prev: np.ndarray,
+        meas: list[np.ndarray | None],
+        pelvis_slots: list[int],
+        learn: bool = True,
     ) -> np.ndarray:
         """Positions of all three from the measured ones: from the anchor frame and the points
         around the pelvis when enough of them are seen, else the previous estimate turned by the
@@ -239,7 +260,9 @@ def _rotmat(rv: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * kx @ kx
 
 
-def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def _kabsch(
+    src: np.ndarray, dst: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
     """Weighted least-squares rigid motion (rot, t) with dst ~ src @ rot.T + t; None when the
     points are (nearly) collinear, so the rotation about their line is unknown."""
     w = w / w.sum()

@@ -135,7 +135,11 @@ def _from_positions(pos: np.ndarray, ms: MarkerSet, source: str) -> PelvisRefere
             decoy_offset = np.einsum("fji,fj->fi", body[okd], dc).mean(axis=0)
     ms_ref = reference_from_markerset(ms) if source != "markerset" else None
     d_mean = float((d_sl.mean() + d_sr.mean() + d_ww.mean()) / 3.0)
-    scale = 1.0 if ms_ref is None else d_mean / ((ms_ref.d_spine_left + ms_ref.d_spine_right + ms_ref.d_waists) / 3.0)
+    scale = (
+        1.0
+        if ms_ref is None
+        else d_mean / ((ms_ref.d_spine_left + ms_ref.d_spine_right + ms_ref.d_waists) / 3.0)
+    )
     return PelvisReference(
         d_spine_left=float(d_sl.mean()),
         d_spine_right=float(d_sr.mean()),
@@ -165,7 +169,9 @@ def reference_from_calibration(rec, ms: MarkerSet) -> PelvisReference:
     """The subject's pelvis measured on a labelled calibration Recording (names as in `ms`)."""
     missing = [n for n in PELVIS + _TORSO if n not in rec.labels]
     if missing:
-        raise ConfigError(f"calibration {rec.source or '(recording)'}: no marker named {missing[0]}")
+        raise ConfigError(
+            f"calibration {rec.source or '(recording)'}: no marker named {missing[0]}"
+        )
     idx = {lab: k for k, lab in enumerate(rec.labels)}
     pos = np.full((rec.n_frames, ms.n_markers, 3), np.nan)
     for name, j in ms.index.items():

@@ -56,14 +56,30 @@ def from_synth(take, ms: MarkerSet, name: str = "synth") -> Scenario:
     present = raw.present
     for i in range(raw.n_frames):
         cols = np.flatnonzero(present[i])
-        frames.append(Frame(number=raw.first_frame + i, timestamp_us=round(i * period),
-                            positions=raw.positions[i, cols], ids=cols, residuals=raw.residuals[i, cols]))
+        frames.append(
+            Frame(
+                number=raw.first_frame + i,
+                timestamp_us=round(i * period),
+                positions=raw.positions[i, cols],
+                ids=cols,
+                residuals=raw.residuals[i, cols],
+            )
+        )
         lab = labels[cols]
         truth.append(np.where(lab >= 0, to_ms[np.maximum(lab, 0)], -1))
-    return Scenario(name, raw.rate, frames, truth, _pelvis_from(take.clean, ms), info=dict(getattr(take, "info", {})))
+    return Scenario(
+        name,
+        raw.rate,
+        frames,
+        truth,
+        _pelvis_from(take.clean, ms),
+        info=dict(getattr(take, "info", {})),
+    )
 
 
-def tumbling_attitudes(n: int, rate: float, rng: np.random.Generator, deg_per_s: float = 45.0) -> np.ndarray:
+def tumbling_attitudes(
+    n: int, rate: float, rng: np.random.Generator, deg_per_s: float = 45.0
+) -> np.ndarray:
     """(n, 3, 3) world-from-take rotations: a random start (often far from upright) turning
     about a slowly wandering axis."""
     start = Rotation.random(random_state=int(rng.integers(2**31)))
@@ -123,7 +139,9 @@ def from_labelled(
         kind = k % 3
         t = int(rng.integers(0, max(1, n // 4)))
         while t < n:
-            life = int(rng.integers(5, 40)) if kind == 2 else int(rng.integers(int(0.5 * rec.rate), n))
+            life = (
+                int(rng.integers(5, 40)) if kind == 2 else int(rng.integers(int(0.5 * rec.rate), n))
+            )
             end = min(n, t + life)
             offset = rng.normal(scale=600.0, size=3)
             if kind == 0:  # static in the world
@@ -144,13 +162,24 @@ def from_labelled(
         ids = np.concatenate([traj_id[i, mk], noise_id[i, nk]])
         tr = np.concatenate([marker_of[mk], np.full(int(nk.sum()), -1)])
         order = rng.permutation(len(ids))  # points arrive in no particular order
-        frames.append(Frame(number=i + 1, timestamp_us=round(i * period), positions=p[order], ids=ids[order]))
+        frames.append(
+            Frame(number=i + 1, timestamp_us=round(i * period), positions=p[order], ids=ids[order])
+        )
         truth.append(tr[order].astype(np.int64))
-    return Scenario(name, rec.rate, frames, truth, pelvis, calibration=calibration,
-                    info={"seed": seed, "tracklets": int(traj_id.max() + 1)})
+    return Scenario(
+        name,
+        rec.rate,
+        frames,
+        truth,
+        pelvis,
+        calibration=calibration,
+        info={"seed": seed, "tracklets": int(traj_id.max() + 1)},
+    )
 
 
-def with_noise_points(frames: list[Frame], n_noise: int, seed: int, spread_mm: float = 800.0) -> list[Frame]:
+def with_noise_points(
+    frames: list[Frame], n_noise: int, seed: int, spread_mm: float = 800.0
+) -> list[Frame]:
     """The same frames with n_noise extra unflagged points near the body (for the cost figure)."""
     rng = np.random.default_rng(seed)
     out = []
@@ -161,7 +190,16 @@ def with_noise_points(frames: list[Frame], n_noise: int, seed: int, spread_mm: f
             anchor = f.positions.mean(axis=0)
         c = np.zeros(3) if anchor is None else anchor
         extra = c + rng.normal(scale=spread_mm, size=(n_noise, 3))
-        out.append(f.evolve(positions=np.concatenate([f.positions, extra.astype(np.float32)]),
-                            ids=np.concatenate([f.ids, base + np.arange(n_noise)]),
-                            residuals=None, flags=None, track_ids=None, labels=None, confidences=None, status=None))
+        out.append(
+            f.evolve(
+                positions=np.concatenate([f.positions, extra.astype(np.float32)]),
+                ids=np.concatenate([f.ids, base + np.arange(n_noise)]),
+                residuals=None,
+                flags=None,
+                track_ids=None,
+                labels=None,
+                confidences=None,
+                status=None,
+            )
+        )
     return out

@@ -54,7 +54,11 @@ class PelvisScore:
 
     @property
     def labels_right_rate(self) -> float:
-        return self.frames_labels_right / self.frames_reported if self.frames_reported else float("nan")
+        return (
+            self.frames_labels_right / self.frames_reported
+            if self.frames_reported
+            else float("nan")
+        )
 
     @property
     def false_rate(self) -> float:
@@ -69,8 +73,16 @@ class PelvisScore:
         return self.body_within / self.align_frames if self.align_frames else float("nan")
 
 
-def score(outputs: list[Frame], point_truth: list[np.ndarray], pelvis_true: np.ndarray, roles: tuple[int, int, int],
-          ref: PelvisReference, rate: float, within_s: float = 0.3, tol_deg: float = 5.0) -> PelvisScore:
+def score(
+    outputs: list[Frame],
+    point_truth: list[np.ndarray],
+    pelvis_true: np.ndarray,
+    roles: tuple[int, int, int],
+    ref: PelvisReference,
+    rate: float,
+    within_s: float = 0.3,
+    tol_deg: float = 5.0,
+) -> PelvisScore:
     """Figures for one scenario; `roles` are the marker-set indices of SPINE, LWAIST, RWAIST."""
     n = len(outputs)
     roles_arr = np.array(roles)
@@ -94,7 +106,11 @@ def score(outputs: list[Frame], point_truth: list[np.ndarray], pelvis_true: np.n
             truth = pelvis_true[i]
             if pos is not None and np.isfinite(truth).all():
                 for mode, acc in (("heading", herr), ("body", berr)):
-                    acc.append(rotation_error_deg(transform_for(mode, *pos, ref), transform_for(mode, *truth, ref)))
+                    acc.append(
+                        rotation_error_deg(
+                            transform_for(mode, *pos, ref), transform_for(mode, *truth, ref)
+                        )
+                    )
                 full.append(pel.get("measured", 0) == 3)
     w = max(1, round(within_s * rate))
     cases = found = short = 0
@@ -107,9 +123,16 @@ def score(outputs: list[Frame], point_truth: list[np.ndarray], pelvis_true: np.n
             found += bool(correct[t : t + w].any())
     he, be, fu = np.array(herr), np.array(berr), np.array(full, bool)
     return PelvisScore(
-        cases=cases, cases_found=found, short_onsets=short, frames_reported=reported,
-        frames_labels_right=labels_right, frames_false=false, frames=n, align_frames=len(he),
-        heading_within=int((he < tol_deg).sum()), body_within=int((be < tol_deg).sum()),
+        cases=cases,
+        cases_found=found,
+        short_onsets=short,
+        frames_reported=reported,
+        frames_labels_right=labels_right,
+        frames_false=false,
+        frames=n,
+        align_frames=len(he),
+        heading_within=int((he < tol_deg).sum()),
+        body_within=int((be < tol_deg).sum()),
         heading_p99_deg=float(np.percentile(he, 99)) if len(he) else float("nan"),
         body_p99_deg=float(np.percentile(be, 99)) if len(be) else float("nan"),
         full_frames=int(fu.sum()),

@@ -22,7 +22,9 @@ import numpy as np
 from qtm_live.pelvis.reference import PelvisReference, triangle_axes
 
 
-def body_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference) -> np.ndarray:
+def body_axes(
+    s: np.ndarray, left: np.ndarray, right: np.ndarray, ref: PelvisReference
+) -> np.ndarray:
     """(3, 3) body axes (columns, world coordinates) from a labelled pelvis triangle."""
     return triangle_axes(s, left, right) @ ref.tilt.T
 
@@ -31,7 +33,9 @@ def _scores(points, apex, w1, w2, tilt, offset, template, cap_mm) -> np.ndarray:
     """(2,) template scores of the hypotheses W1-left and W1-right: mean over template markers
     of the distance from the predicted position to the nearest point, capped."""
     centre = (apex + w1 + w2) / 3.0
-    axes = triangle_axes(np.stack([apex, apex]), np.stack([w1, w2]), np.stack([w2, w1])) @ tilt.T  # (2, 3, 3)
+    axes = (
+        triangle_axes(np.stack([apex, apex]), np.stack([w1, w2]), np.stack([w2, w1])) @ tilt.T
+    )  # (2, 3, 3)
     pred = centre + np.einsum("kj,hij->hki", template - offset, axes)
     diff = pred[:, :, None, :] - points[None, None, :, :]
     d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))  # (2, k)
@@ -58,7 +62,13 @@ def template_evidence(
 
 
 def decoy_margin(
-    points: np.ndarray, s: np.ndarray, w1: np.ndarray, w2: np.ndarray, ref: PelvisReference, cap_mm: float, size: float = 1.0
+    points: np.ndarray,
+    s: np.ndarray,
+    w1: np.ndarray,
+    w2: np.ndarray,
+    ref: PelvisReference,
+    cap_mm: float,
+    size: float = 1.0,
 ) -> float:
     """How much better (mm) the body is explained if the apex is STOM rather than SPINE: the
     STOM / waist triangle is the one near-copy of the pelvis on the body. Positive: decoy.
@@ -96,7 +106,14 @@ def labelled_evidence(
     return out[1] - out[0]
 
 
-def travel_evidence(velocity: np.ndarray, s: np.ndarray, w1: np.ndarray, w2: np.ndarray, ref: PelvisReference, min_speed: float) -> float:
+def travel_evidence(
+    velocity: np.ndarray,
+    s: np.ndarray,
+    w1: np.ndarray,
+    w2: np.ndarray,
+    ref: PelvisReference,
+    min_speed: float,
+) -> float:
     """Head-first travel: +1 .. -1 as the pelvis velocity points along body +z of hypothesis
     W1-left rather than W1-right, zero below min_speed (mm/s)."""
     speed = float(np.linalg.norm(velocity))
@@ -108,7 +125,12 @@ def travel_evidence(velocity: np.ndarray, s: np.ndarray, w1: np.ndarray, w2: np.
 
 
 def translation_evidence(
-    prev_s: np.ndarray, prev_left: np.ndarray, prev_right: np.ndarray, s: np.ndarray, w1: np.ndarray, w2: np.ndarray
+    prev_s: np.ndarray,
+    prev_left: np.ndarray,
+    prev_right: np.ndarray,
+    s: np.ndarray,
+    w1: np.ndarray,
+    w2: np.ndarray,
 ) -> float:
     """Algorithm 6: move the previous triangle by its spine's displacement; positive (mm) when
     W1 lies nearer the moved left waist (and W2 nearer the moved right waist) than the reverse."""

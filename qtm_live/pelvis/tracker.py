@@ -120,10 +120,20 @@ class PelvisTracker:
         return abs(d - self._ref_len(i, j)) < (1.0 if strict else 2.0) * self.tol.side_mm
 
     def _pelvis_slots(self) -> list[int]:
-        return [self.window.slot_of[int(k)] for k in self.keys if k >= 0 and int(k) in self.window.slot_of]
+        return [
+            self.window.slot_of[int(k)]
+            for k in self.keys
+            if k >= 0 and int(k) in self.window.slot_of
+        ]
 
     def _learn_lengths(self, full: np.ndarray) -> None:
-        d = np.array([np.linalg.norm(full[0] - full[1]), np.linalg.norm(full[0] - full[2]), np.linalg.norm(full[1] - full[2])])
+        d = np.array(
+            [
+                np.linalg.norm(full[0] - full[1]),
+                np.linalg.norm(full[0] - full[2]),
+                np.linalg.norm(full[1] - full[2]),
+            ]
+        )
         self.lengths = d if self.lengths is None else 0.9 * self.lengths + 0.1 * d
 
     def _ref_len(self, i: int, j: int) -> float:
@@ -132,7 +142,9 @@ class PelvisTracker:
         return table[(min(i, j), max(i, j))] * self.size
 
     # -- the step -------------------------------------------------------------------------
-    def step(self, keys: np.ndarray, pos: np.ndarray, labels: np.ndarray | None = None, label_index=None) -> PelvisResult:
+    def step(
+        self, keys: np.ndarray, pos: np.ndarray, labels: np.ndarray | None = None, label_index=None
+    ) -> PelvisResult:
         self.t += 1
         self._keys_now = keys
         if len(self.banned) > 16:  # bounded: forget bans that ran out
@@ -174,10 +186,15 @@ class PelvisTracker:
                     a < b
                     and meas[a] is not None
                     and meas[b] is not None
-                    and not self._len_check(a, b, float(np.linalg.norm(meas[a] - meas[b])), strict=False)
+                    and not self._len_check(
+                        a, b, float(np.linalg.norm(meas[a] - meas[b])), strict=False
+                    )
                 ):
                     # Drop the one farther from where it was expected (a point on probation first).
-                    da, db = np.linalg.norm(meas[a] - self.est[a]), np.linalg.norm(meas[b] - self.est[b])
+                    da, db = (
+                        np.linalg.norm(meas[a] - self.est[a]),
+                        np.linalg.norm(meas[b] - self.est[b]),
+                    )
                     worse = a if (self.probation[a], da) > (self.probation[b], db) else b
                     meas[worse], points[worse] = None, -1
                     self._drop(worse)
@@ -203,7 +220,9 @@ class PelvisTracker:
             if points[i] >= 0:
                 continue
             gap = self.t - self.seen_t[i]
-            radius = min(self.cfg.reacquire_mm + 2.0 * gap, 3.0 * self.cfg.reacquire_mm) * self.ref.scale
+            radius = (
+                min(self.cfg.reacquire_mm + 2.0 * gap, 3.0 * self.cfg.reacquire_mm) * self.ref.scale
+            )
             # Where the prediction is good a returning marker lands on it; a point merely near it
             # (a ghost a few cm off) must keep the triangle's lengths for a few frames first.
             tight = self.cfg.reacquire_tight_mm * self.ref.scale
@@ -216,10 +235,14 @@ class PelvisTracker:
                 if pending[i] >= 0 and d[p] > tight:
                     break  # keep the one on probation rather than start another
                 if all(
-                    self._len_check(i, j, float(np.linalg.norm(pos[p] - pos[points[j]])), strict=True)
+                    self._len_check(
+                        i, j, float(np.linalg.norm(pos[p] - pos[points[j]])), strict=True
+                    )
                     for j in range(3)
                     if points[j] >= 0
-                ) and self._rigid_history(int(self._keys_now[p]), [int(self.keys[j]) for j in range(3) if points[j] >= 0]):
+                ) and self._rigid_history(
+                    int(self._keys_now[p]), [int(self.keys[j]) for j in range(3) if points[j] >= 0]
+                ):
                     taken.add(int(p))
                     self.keys[i] = self._key_at(p)
                     if d[p] <= tight:
@@ -270,7 +293,9 @@ class PelvisTracker:
     def _key_at(self, p: int) -> int:
         return int(self._keys_now[p])
 
-    def _body_fit(self, pos: np.ndarray, idx: list[int], size: float) -> tuple[bool, float, float, float]:
+    def _body_fit(
+        self, pos: np.ndarray, idx: list[int], size: float
+    ) -> tuple[bool, float, float, float]:
         """Whether (spine, waist 1, waist 2) at these frame indices fits a body: the template gate
         and the STOM decoy test. Returns (ok, side evidence mm, template score, decoy margin)."""
         others = np.ones(len(pos), bool)
@@ -279,19 +304,33 @@ class PelvisTracker:
         cap = self.cfg.template_cap_mm * self.ref.scale * size
         delta, score = side.template_evidence(pos[others], s_, w1, w2, self.ref, cap, size)
         decoy = side.decoy_margin(pos[others], s_, w1, w2, self.ref, cap, size)
-        ok = score <= self.cfg.template_gate_mm * self.ref.scale * size and decoy <= self.cfg.decoy_margin_mm * self.ref.scale
+        ok = (
+            score <= self.cfg.template_gate_mm * self.ref.scale * size
+            and decoy <= self.cfg.decoy_margin_mm * self.ref.scale
+        )
         return ok, delta, score, decoy
 
     def _candidates(self, slots: np.ndarray) -> list[tuple[Triangle, bool]]:
         """Triangles passing algorithm 4, each with whether it passed the majority-axis checks
         of algorithm 5 (True when those are switched off)."""
-        tris = find_triangles(self.window, slots[slots >= 0], self.ref, self.tol, self.cfg.min_common_frames,
-                              size_range=self.cfg.size_range)
+        tris = find_triangles(
+            self.window,
+            slots[slots >= 0],
+            self.ref,
+            self.tol,
+            self.cfg.min_common_frames,
+            size_range=self.cfg.size_range,
+        )
         if not self.cfg.use_majority_axis:
             return [(t, True) for t in tris]
-        return [(t, majority_axis_ok(self.window, t, self.tol, self.cfg.majority_axis_max_points)[0]) for t in tris]
+        return [
+            (t, majority_axis_ok(self.window, t, self.tol, self.cfg.majority_axis_max_points)[0])
+            for t in tris
+        ]
 
-    def _fits(self, pos: np.ndarray, idx: list[int], size: float, axis_ok: bool) -> tuple[bool, float, float]:
+    def _fits(
+        self, pos: np.ndarray, idx: list[int], size: float, axis_ok: bool
+    ) -> tuple[bool, float, float]:
         """The body test of a candidate: the template gate and decoy test, and the majority-axis
         verdict, which a body template fitting closely overrides (the thesis's axis rules assume
         its actions: arms overhead in a glide shift the centroid past 14.5 cm)."""
@@ -386,7 +425,9 @@ class PelvisTracker:
         s_, l_, r_ = (pos[p] for p in points)
         if self.cfg.size_range != (1.0, 1.0):
             r = self.ref
-            k = (np.linalg.norm(s_ - l_) + np.linalg.norm(s_ - r_) + np.linalg.norm(l_ - r_)) / (r.d_spine_left + r.d_spine_right + r.d_waists)
+            k = (np.linalg.norm(s_ - l_) + np.linalg.norm(s_ - r_) + np.linalg.norm(l_ - r_)) / (
+                r.d_spine_left + r.d_spine_right + r.d_waists
+            )
             self.size = float(np.clip(0.98 * self.size + 0.02 * k, *self.cfg.size_range))
         _, delta, score, decoy = self._body_fit(pos, list(points), self.size)
         if decoy > 4.0 * self.cfg.decoy_margin_mm * self.ref.scale:
@@ -406,7 +447,10 @@ class PelvisTracker:
             self.bad_template = 0
         value = delta / self.cfg.template_scale_mm
         if labels is not None and label_index is not None:
-            value += side.labelled_evidence(pos, labels, s_, l_, r_, self.ref, label_index) / self.cfg.template_scale_mm
+            value += (
+                side.labelled_evidence(pos, labels, s_, l_, r_, self.ref, label_index)
+                / self.cfg.template_scale_mm
+            )
         value += self.cfg.travel_weight * self._travel(s_, l_, r_)
         if self.evidence.add(value, "template"):
             self.keys[[LEFT, RIGHT]] = self.keys[[RIGHT, LEFT]]

@@ -79,7 +79,11 @@ class PointWindow:
         if len(free):
             s = int(free[0])
         else:  # full: evict the key seen longest ago (bounded memory beats completeness)
-            s = int(np.argmin(np.where(self.last_seen == self.t, np.iinfo(np.int64).max, self.last_seen)))
+            s = int(
+                np.argmin(
+                    np.where(self.last_seen == self.t, np.iinfo(np.int64).max, self.last_seen)
+                )
+            )
             self.slot_of.pop(int(self.slot_key[s]), None)
             self.pos[:, s] = np.nan
         self.slot_key[s] = key

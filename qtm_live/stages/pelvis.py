@@ -96,10 +96,16 @@ class PelvisStage(Stage):
         self.ref = pelvis_reference(self.context)
         rate = float(self.context.rate)
         base = Tolerances(
-            sd_distance_mm=p.sd_distance_mm, side_mm=p.side_mm, sd_angle_deg=p.sd_angle_deg,
-            waist_angle_deg=p.waist_angle_deg, spine_angle_deg=p.spine_angle_deg,
-            maj_spine_mm=p.maj_spine_mm, maj_symmetry_mm=p.maj_symmetry_mm, maj_sww_deg=p.maj_sww_deg,
-            maj_ww_deg=p.maj_ww_deg, pca_radius_mm=p.pca_radius_mm,
+            sd_distance_mm=p.sd_distance_mm,
+            side_mm=p.side_mm,
+            sd_angle_deg=p.sd_angle_deg,
+            waist_angle_deg=p.waist_angle_deg,
+            spine_angle_deg=p.spine_angle_deg,
+            maj_spine_mm=p.maj_spine_mm,
+            maj_symmetry_mm=p.maj_symmetry_mm,
+            maj_sww_deg=p.maj_sww_deg,
+            maj_ww_deg=p.maj_ww_deg,
+            pca_radius_mm=p.pca_radius_mm,
         )
         self.tol = base.scaled(self.ref)
         window = max(3, round(p.window_s * rate))
@@ -120,9 +126,12 @@ class PelvisStage(Stage):
             travel_min_speed_mm_s=p.travel_min_speed_mm_s,
             travel_weight=p.travel_weight,
             use_majority_axis=p.use_majority_axis,
-            size_range=(1.0, 1.0) if self.context.calibration is not None else tuple(p.subject_size_range),
+            size_range=(1.0, 1.0)
+            if self.context.calibration is not None
+            else tuple(p.subject_size_range),
             decoy_margin_mm=p.decoy_margin_mm,
-            majority_axis_max_points=self.context.markerset.n_markers + p.majority_axis_extra_points,
+            majority_axis_max_points=self.context.markerset.n_markers
+            + p.majority_axis_extra_points,
         )
         self.tracker = PelvisTracker(self.ref, self.tol, cfg)
         ms = self.context.markerset
