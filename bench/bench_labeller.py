@@ -18,6 +18,7 @@ Cost: the label_lstm stage alone per frame on a 100 Hz stream with 21 markers + 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -28,14 +29,14 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from qtm_live.c3dio import Recording, read_c3d, recording_frames  # noqa: E402
-from qtm_live.labeller.checkpoint import load_checkpoint  # noqa: E402
-from qtm_live.markerset import load_markerset  # noqa: E402
-from qtm_live.metrics import score  # noqa: E402
-from qtm_live.offline import label_recording  # noqa: E402
-from qtm_live.pipeline import Pipeline  # noqa: E402
-from qtm_live.stages import catalog  # noqa: E402,F401 - registers every stage
-from qtm_live.stages.base import STAGES, StageContext, build_stage  # noqa: E402
+from qtm_live.c3dio import Recording, read_c3d
+from qtm_live.labeller.checkpoint import load_checkpoint
+from qtm_live.markerset import load_markerset
+from qtm_live.metrics import score
+from qtm_live.offline import label_recording
+from qtm_live.pipeline import Pipeline
+from qtm_live.stages import catalog  # noqa: F401 - registers every stage
+from qtm_live.stages.base import STAGES, StageContext, build_stage
 
 C3D = ROOT.parent / "shared" / "data" / "c3d"
 ISB_MAP = {
@@ -133,11 +134,12 @@ def cost(ms, ckpt) -> str:
     from qtm_live.synth import generate_take
 
     take = from_synth(generate_take(["front_crawl", "turn", "backstroke"], [4, 2, 4], 4242), ms)
-    take = add_clutter(take, np.random.default_rng(1), noise_points=9.0, ghost_rate=30.0)
+    take = add_clutter(take, np.random.default_rng(1), noise_points=30.0, ghost_rate=10.0)
     ctx = StageContext(markerset=ms, rate=100.0, extras={"checkpoint": ckpt})
     stage = build_stage("label_lstm", {}, ctx)
     present = ~np.isnan(take.positions[..., 0])
     times = []
+    cpu = []
     npts = []
     from qtm_live.frame import Frame
 
@@ -146,12 +148,17 @@ def cost(ms, ckpt) -> str:
         f = Frame(number=t, timestamp_us=t * 10000, positions=take.positions[t, cols], ids=cols,
                   meta={"pelvis": {"points": [-1, -1, -1], "positions": take.pelvis[t]}})
         t0 = time.perf_counter_ns()
+        c0 = time.thread_time_ns()
         stage.step(f)
+        cpu.append(time.thread_time_ns() - c0)
         times.append(time.perf_counter_ns() - t0)
         npts.append(len(cols))
     a = np.array(times[100:]) / 1e6
+    c = np.array(cpu[100:]) / 1e6
     return (f"label_lstm cost: {np.mean(npts):.1f} points/frame ({np.mean(npts) - 21:.1f} beyond 21 markers): "
-            f"median {np.median(a):.2f} ms, p99 {np.percentile(a, 99):.2f} ms per frame")
+            f"wall median {np.median(a):.2f} ms, p99 {np.percentile(a, 99):.2f} ms; "
+            f"CPU median {np.median(c):.2f} ms, p99 {np.percentile(c, 99):.2f} ms per frame "
+            f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
 def main() -> int:

@@ -62,6 +62,7 @@ def _toy_windows(seed):
 
 
 def test_training_learns_and_is_deterministic_under_a_seed():
+    torch.set_num_threads(1)
     cfg = ModelConfig(n_inputs=3, n_classes=3, hidden=8, layers=1, dropout=0.0, fc=8, k=1, window=10)
     st = TrainSettings(seed=4, batch=16, steps_per_epoch=20, max_epochs=3, lr=0.03, progress=False, val_windows=40)
     a = train(_toy_windows(0), _toy_windows(1), cfg, st)

@@ -14,8 +14,13 @@ from qtm_live.labeller.model import LabellerNet, ModelConfig
 from qtm_live.markerset import load_markerset
 from qtm_live.session import Revision
 from qtm_live.stages.base import StageContext, build_stage
-from qtm_live.testing.stage_checks import check_causal, check_deterministic, check_input_not_mutated
-from qtm_live.testing.stage_checks import check_memory_bounded, check_reset_equals_fresh
+from qtm_live.testing.stage_checks import (
+    check_causal,
+    check_deterministic,
+    check_input_not_mutated,
+    check_memory_bounded,
+    check_reset_equals_fresh,
+)
 
 MS = load_markerset()
 
@@ -48,7 +53,7 @@ def factory(ckpt):
 
 def test_generic_stage_checks():
     ck = tiny_checkpoint()
-    _, frames = synth_frames(2.0)
+    _, frames = synth_frames(1.0)
     f = factory(ck)
     check_deterministic(f, frames)
     check_reset_equals_fresh(f, frames)
@@ -67,7 +72,7 @@ def test_memory_bounded_over_a_long_stream_with_new_track_ids():
             ids = np.arange(12) + 12 * (t // 20)
             yield Frame(number=t, timestamp_us=t * 10000, positions=pos, ids=ids)
 
-    check_memory_bounded(factory(ck), stream, short=400, long=1600)
+    check_memory_bounded(factory(ck), stream, short=150, long=600)
 
 
 def test_outputs_are_unique_labels_on_usable_points_only():

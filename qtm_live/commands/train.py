@@ -16,7 +16,7 @@ from qtm_live.errors import InputFileError
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train or fine-tune the LSTM labeller")
     p.add_argument("-o", "--output", default="qtm_live/models/default.pt", help="checkpoint to write")
-    p.add_argument("--synth-takes", type=int, default=80, help="synthetic takes (0: none)")
+    p.add_argument("--synth-takes", type=int, default=70, help="synthetic takes (0: none)")
     p.add_argument("--synth-seconds", type=float, default=12.0, help="length of each synthetic take")
     p.add_argument("--c3d", nargs="*", default=[], help="labelled C3D trials (the 21 marker-set labels)")
     p.add_argument("--c3d-copies", type=int, default=20, help="corrupted copies of each C3D trial")
@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--patience", type=int, default=5)
-    p.add_argument("--time-budget", type=float, default=840.0, help="seconds of training at most")
+    p.add_argument("--time-budget", type=float, default=780.0, help="seconds of training at most")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=run)
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         "command": "qtm-live " + " ".join(sys.argv[1:]) if sys.argv and "train" in sys.argv else "qtm-live train",
         "data": {"synth_takes": args.synth_takes, "synth_seconds": args.synth_seconds,
                  "c3d": list(args.c3d), "c3d_copies": args.c3d_copies,
-                 "track_frames": int(len(tw.feats)), "init": args.init},
+                 "track_frames": len(tw.feats), "init": args.init},
         "seed": args.seed,
         "seconds_total": round(time.time() - t0, 1),
         "seconds_training": round(res.seconds, 1),

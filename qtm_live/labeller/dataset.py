@@ -21,7 +21,6 @@ from scipy.spatial.transform import Rotation
 
 from qtm_live.labeller.features import (
     Normaliser,
-    apply_transform,
     body_frames,
     frame_features,
     n_features,
@@ -202,11 +201,16 @@ def from_synth(take, markerset) -> LabelledTake:
     )
 
 
-def aligned_positions(take: LabelledTake, rot_jitter_deg: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+def aligned_positions(
+    take: LabelledTake, rot_jitter_deg: float = 0.0, rng: np.random.Generator | None = None, pelvis_noise_mm: float = 0.0
+) -> np.ndarray:
     """Raw positions in the per-frame pelvis body frame (T, P, 3); frames whose pelvis is
     unknown reuse the last known frame (as the live stage does). `rot_jitter_deg` adds a
     slowly varying error to the alignment, the way a live pelvis estimate wobbles."""
     p = take.pelvis
+    if pelvis_noise_mm > 0 and rng is not None:
+        # the live pelvis is measured: per-frame noise on its points jitters the frame
+        p = p + rng.normal(0.0, pelvis_noise_mm, p.shape)
     t = body_frames(p[:, 0], p[:, 1], p[:, 2])
     ok = ~np.isnan(t[:, 0, 0])
     if not ok.any():
@@ -252,7 +256,10 @@ def take_features(
     take: LabelledTake, aligned: np.ndarray, k: int, norm: Normaliser, five_input: bool, n_markers: int
 ) -> WindowSet:
     """Features of every present sample, exactly as the live stage computes them."""
-    vel, acc = track_kinematics(aligned, take.rate)
+    # speeds and accelerations from world positions: their relative magnitudes do not depend
+    # on the frame, and the live body frame jitters with the measured pelvis (1 mm on the
+    # waist markers turns the frame by ~0.4 deg, which differentiated twice swamps them)
+    vel, acc = track_kinematics(take.positions, take.rate)
     present = ~np.isnan(aligned[..., 0])
     nf = n_features(k, five_input)
     # rows ordered by point then frame, so one tracklet's consecutive frames are contiguous
@@ -281,7 +288,7 @@ def fit_normaliser(takes: list[LabelledTake], k: int) -> Normaliser:
     for take in takes:
         al = aligned_positions(take)
         mk = al[:, take.point_label >= 0]
-        vel, acc = track_kinematics(mk, take.rate)
+        vel, acc = track_kinematics(take.positions[:, take.point_label >= 0], take.rate)
         step = max(1, mk.shape[0] // 200)
         for t in range(0, mk.shape[0], step):
             ok = ~np.isnan(mk[t, :, 0])
@@ -350,8 +357,23 @@ def synth_takes(n: int, seconds: float, seed: int, markerset, *, actions_per_tak
         from qtm_live.synth import generate_take  # type: ignore[attr-defined]
     except ImportError:
         generate_take = None
+    try:
+        from qtm_live.synth.sets import training_spec
+    except ImportError:
+        training_spec = None
     out = []
     for i in range(n):
+        if training_spec is not None:
+            # the synthetic swimmer's own random training takes: 1-4 actions of any family,
+            # random height, noise rates varied per take
+            spec = training_spec(seed, i)
+            take = from_synth(spec.generate(), markerset)
+            if np.isnan(take.pelvis[..., 0]).any(axis=1).all():
+                continue
+            if clutter and i % 2 == 1:
+                take = add_clutter(take, np.random.default_rng([seed, i]))
+            out.append(take)
+            continue
         acts = [names[j] for j in rng.choice(len(names), actions_per_take, replace=False)]
         height = float(rng.uniform(1500, 2000))
         s = int(rng.integers(2**31))
@@ -403,12 +425,13 @@ def c3d_takes(recs, markerset, copies: int, seed: int) -> list[LabelledTake]:
 
 
 def windows_for(takes: list[LabelledTake], k: int, norm: Normaliser, five_input: bool, n_markers: int,
-                seed: int, rot_jitter_deg: float = 4.0) -> WindowSet:
+                seed: int, rot_jitter_deg: float = 4.0, pelvis_noise_mm: float = 1.0) -> WindowSet:
     """Features of all takes concatenated (alignment jittered as a live pelvis wobbles)."""
     rng = np.random.default_rng(seed)
     ws = None
     for take in takes:
-        w = take_features(take, aligned_positions(take, rot_jitter_deg, rng), k, norm, five_input, n_markers)
+        al = aligned_positions(take, rot_jitter_deg, rng, pelvis_noise_mm)
+        w = take_features(take, al, k, norm, five_input, n_markers)
         ws = w if ws is None else ws.concat(w)
     assert ws is not None
     return ws

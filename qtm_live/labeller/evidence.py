@@ -3,13 +3,15 @@
 Each LSTM output adds w * log p to the track's running sum, with w the output's confidence
 (its largest probability), so unsure frames count less. An optional slow decay (default: a
 time constant of several seconds) lets a track whose stitching went wrong recover, which a
-plain sum over a long life never would. Arrays are kept per track key in dicts of small
-numpy vectors: the number of tracks present at once is tens, not thousands.
+plain sum over a long life never would. State is kept in
+numpy arrays with a row per track (`Slots`).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from qtm_live.labeller.slots import Slots
 
 _EPS = 1e-6
 
@@ -21,40 +23,39 @@ class Evidence:
         self.reset()
 
     def reset(self) -> None:
-        self.sum: dict[int, np.ndarray] = {}
-        self.weight: dict[int, float] = {}
-        self.frames: dict[int, int] = {}
+        self.slots = Slots()
+        self.sum = np.zeros((self.slots.capacity, self.n_classes))
+        self.weight = np.zeros(self.slots.capacity)
 
     def add(self, keys: np.ndarray, prob: np.ndarray) -> None:
         """Accumulate one frame's probabilities (n, C) for the tracks `keys`."""
+        rows, new = self.slots.rows(keys)
+        if self.slots.capacity > len(self.weight):
+            cap = self.slots.capacity
+            self.sum = np.concatenate([self.sum, np.zeros((cap - len(self.weight), self.n_classes))])
+            self.weight = np.concatenate([self.weight, np.zeros(cap - len(self.weight))])
+        self.sum[rows[new]] = 0.0
+        self.weight[rows[new]] = 0.0
         logp = np.log(np.clip(prob, _EPS, 1.0))
         conf = prob.max(axis=1)
-        for i, k in enumerate(keys.tolist()):
-            s = self.sum.get(k)
-            if s is None:
-                self.sum[k] = conf[i] * logp[i]
-                self.weight[k] = float(conf[i])
-                self.frames[k] = 1
-            else:
-                self.sum[k] = self.decay * s + conf[i] * logp[i]
-                self.weight[k] = self.decay * self.weight[k] + float(conf[i])
-                self.frames[k] += 1
+        self.sum[rows] = self.decay * self.sum[rows] + conf[:, None] * logp
+        self.weight[rows] = self.decay * self.weight[rows] + conf
 
     def mean_logp(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, C) confidence-weighted mean log-probability and (n,) evidence weight.
         A track with no evidence yet gets a flat row and weight 0."""
-        n = len(keys)
-        out = np.full((n, self.n_classes), np.log(1.0 / self.n_classes))
-        w = np.zeros(n)
-        for i, k in enumerate(keys.tolist()):
-            s = self.sum.get(k)
-            if s is not None and self.weight[k] > 0:
-                out[i] = s / self.weight[k]
-                w[i] = self.weight[k]
+        rows = self.slots.lookup(keys)
+        out = np.full((len(keys), self.n_classes), np.log(1.0 / self.n_classes))
+        w = np.zeros(len(keys))
+        ok = rows >= 0
+        if ok.any():
+            r = rows[ok]
+            wr = self.weight[r]
+            good = wr > 0
+            sel = np.flatnonzero(ok)[good]
+            out[sel] = self.sum[r[good]] / wr[good, None]
+            w[sel] = wr[good]
         return out, w
 
     def forget(self, keys) -> None:
-        for k in keys:
-            self.sum.pop(k, None)
-            self.weight.pop(k, None)
-            self.frames.pop(k, None)
+        self.slots.release(keys)

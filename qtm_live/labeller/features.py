@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qtm_live.labeller.slots import Slots
+
 
 def n_features(k: int, five_input: bool) -> int:
     """Length of one frame's feature vector."""
@@ -101,41 +103,49 @@ def frame_features(
 
 
 class KinematicsTracker:
-    """Causal per-track velocity and acceleration by finite differences, in the aligned frame.
+    """Causal per-track velocity and acceleration by finite differences (the stage feeds world
+    positions: the magnitudes of relative velocity and acceleration do not depend on the frame).
 
     A track seen for the first time (or after a gap) has zero velocity and acceleration,
     exactly as the training windows are built (`dataset.track_kinematics`).
     """
 
     def __init__(self) -> None:
-        self.last_pos: dict[int, np.ndarray] = {}
-        self.last_vel: dict[int, np.ndarray] = {}
-        self.last_frame: dict[int, int] = {}
+        self.slots = Slots()
+        cap = self.slots.capacity
+        self.last_pos = np.zeros((cap, 3), dtype=np.float32)
+        self.last_vel = np.zeros((cap, 3), dtype=np.float32)
+        self.has_vel = np.zeros(cap, dtype=bool)
+        self.last_frame = np.full(cap, -10, dtype=np.int64)
+
+    def _fit(self) -> None:
+        cap, n = self.slots.capacity, len(self.last_frame)
+        if cap > n:
+            self.last_pos = np.concatenate([self.last_pos, np.zeros((cap - n, 3), np.float32)])
+            self.last_vel = np.concatenate([self.last_vel, np.zeros((cap - n, 3), np.float32)])
+            self.has_vel = np.concatenate([self.has_vel, np.zeros(cap - n, bool)])
+            self.last_frame = np.concatenate([self.last_frame, np.full(cap - n, -10, np.int64)])
 
     def update(self, keys: np.ndarray, pos: np.ndarray, frame_no: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        n = len(keys)
-        vel = np.zeros((n, 3), dtype=np.float32)
-        acc = np.zeros((n, 3), dtype=np.float32)
-        for i, key in enumerate(keys.tolist()):
-            if self.last_frame.get(key) == frame_no - 1:
-                v = (pos[i] - self.last_pos[key]) / dt
-                pv = self.last_vel.get(key)
-                vel[i] = v
-                if pv is not None:
-                    acc[i] = (v - pv) / dt
-                self.last_vel[key] = v
-            else:
-                self.last_vel.pop(key, None)
-            self.last_pos[key] = pos[i].copy()
-            self.last_frame[key] = frame_no
+        rows, new = self.slots.rows(keys)
+        self._fit()
+        pos = np.asarray(pos, dtype=np.float32)
+        cont = (~new) & (self.last_frame[rows] == frame_no - 1)
+        vel = np.zeros((len(keys), 3), dtype=np.float32)
+        acc = np.zeros((len(keys), 3), dtype=np.float32)
+        vel[cont] = (pos[cont] - self.last_pos[rows[cont]]) / dt
+        both = cont & self.has_vel[rows]
+        acc[both] = (vel[both] - self.last_vel[rows[both]]) / dt
+        self.last_vel[rows] = vel
+        self.has_vel[rows] = cont
+        self.last_pos[rows] = pos
+        self.last_frame[rows] = frame_no
         return vel, acc
 
-    def forget_older_than(self, frame_no: int) -> None:
-        old = [k for k, f in self.last_frame.items() if f < frame_no]
-        for k in old:
-            self.last_frame.pop(k, None)
-            self.last_pos.pop(k, None)
-            self.last_vel.pop(k, None)
+    def forget(self, keys) -> None:
+        for r in self.slots.release(keys):
+            self.last_frame[r] = -10
+            self.has_vel[r] = False
 
 
 def track_kinematics(pos: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:

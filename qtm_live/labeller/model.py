@@ -22,6 +22,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from qtm_live.labeller.slots import Slots
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -61,72 +63,103 @@ class LabellerNet(nn.Module):
         return self.head(self.drop(out)), state
 
 
+def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Matrix product through torch: it honours torch.set_num_threads, whereas numpy's BLAS
+    spawns a thread per core, which on a shared machine costs more than the product."""
+    return torch.mm(torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(b)).numpy()
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    return 0.5 * (np.tanh(0.5 * z) + 1.0)
+
+
 class IncrementalLSTM:
-    """Per-track LSTM states, stepped once per frame for all present tracks together."""
+    """Per-track LSTM states, stepped once per frame for all present tracks together.
+
+    States live in arrays with one row per track (`Slots`): h and c of shape
+    (layers, rows, 2, hidden) for the two staggered states, and the track's age in steps.
+    The step is plain numpy (one matrix product per layer, the same arithmetic as
+    torch.nn.LSTM, gate order i, f, g, o): at tens of tracks, torch's per-call overhead
+    costs more than the arithmetic.
+    """
 
     def __init__(self, net: LabellerNet):
         self.net = net.eval()
         self.cfg = net.cfg
         self.window = max(2, int(self.cfg.window))
+        sd = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}
+        self._w = []
+        for layer in range(self.cfg.layers):
+            w = np.concatenate([sd[f"lstm.weight_ih_l{layer}"].T, sd[f"lstm.weight_hh_l{layer}"].T], axis=0)
+            b = sd[f"lstm.bias_ih_l{layer}"] + sd[f"lstm.bias_hh_l{layer}"]
+            self._w.append((np.ascontiguousarray(w), b))
+        self._head = (sd["head.0.weight"].T.copy(), sd["head.0.bias"], sd["head.2.weight"].T.copy(), sd["head.2.bias"])
         self.reset()
 
     def reset(self) -> None:
-        # key -> (h (layers, 2, hidden), c (same), age)
-        self.h: dict[int, torch.Tensor] = {}
-        self.c: dict[int, torch.Tensor] = {}
-        self.age: dict[int, int] = {}
+        self.slots = Slots()
+        cfg = self.cfg
+        cap = self.slots.capacity
+        self.h = np.zeros((cfg.layers, cap, 2, cfg.hidden), dtype=np.float32)
+        self.c = np.zeros_like(self.h)
+        self.age = np.zeros(cap, dtype=np.int64)
+
+    def _fit(self) -> None:
+        cap, n = self.slots.capacity, self.h.shape[1]
+        if cap > n:
+            pad = np.zeros((self.cfg.layers, cap - n, 2, self.cfg.hidden), dtype=np.float32)
+            self.h = np.concatenate([self.h, pad], axis=1)
+            self.c = np.concatenate([self.c, pad], axis=1)
+            self.age = np.concatenate([self.age, np.zeros(cap - n, dtype=np.int64)])
 
     def forget(self, keys) -> None:
-        for k in keys:
-            self.h.pop(k, None)
-            self.c.pop(k, None)
-            self.age.pop(k, None)
+        self.slots.release(keys)
 
-    @torch.no_grad()
     def step(self, keys: np.ndarray, feats: np.ndarray) -> np.ndarray:
         """Advance the state of every track in `keys` by one frame; (n, C) probabilities."""
         n = len(keys)
         cfg = self.cfg
+        hid = cfg.hidden
         if n == 0:
             return np.zeros((0, cfg.n_classes), dtype=np.float32)
-        zeros = torch.zeros(cfg.layers, 2, cfg.hidden)
-        hs, cs, use_old = [], [], np.zeros(n, dtype=bool)
+        rows, new = self.slots.rows(keys)
+        self._fit()
+        self.age[rows[new]] = 0
+        a = self.age[rows]
         half = self.window // 2
-        for i, k in enumerate(keys.tolist()):
-            a = self.age.get(k, 0)
-            h = self.h.get(k)
-            c = self.c.get(k)
-            if h is None:
-                h, c = zeros, zeros
-            else:
-                # restart each of the two staggered states every `window` frames
-                if a % self.window == 0:
-                    h = h.clone()
-                    c = c.clone()
-                    h[:, 0] = 0
-                    c[:, 0] = 0
-                if a >= half and (a - half) % self.window == 0:
-                    h = h.clone()
-                    c = c.clone()
-                    h[:, 1] = 0
-                    c[:, 1] = 0
-            # state 0 age = a % window; state 1 age = (a - half) % window once a >= half
-            age0 = a % self.window
-            age1 = (a - half) % self.window if a >= half else -1
-            use_old[i] = age1 > age0
-            hs.append(h)
-            cs.append(c)
-        h0 = torch.stack(hs, dim=1).reshape(cfg.layers, 2 * n, cfg.hidden)
-        c0 = torch.stack(cs, dim=1).reshape(cfg.layers, 2 * n, cfg.hidden)
-        x = torch.from_numpy(np.repeat(np.asarray(feats, dtype=np.float32), 2, axis=0)).unsqueeze(1)
-        out, (h1, c1) = self.net.lstm(x, (h0, c0))
-        logits = self.net.head(out[:, 0])
-        prob = torch.softmax(logits, dim=1).reshape(n, 2, -1)
-        h1 = h1.reshape(cfg.layers, n, 2, cfg.hidden)
-        c1 = c1.reshape(cfg.layers, n, 2, cfg.hidden)
-        for i, k in enumerate(keys.tolist()):
-            self.h[k] = h1[:, i]
-            self.c[k] = c1[:, i]
-            self.age[k] = self.age.get(k, 0) + 1
-        sel = torch.from_numpy(use_old.astype(np.int64))
-        return prob[torch.arange(n), sel].numpy()
+        h0 = self.h[:, rows]  # (layers, n, 2, hidden), a copy
+        c0 = self.c[:, rows]
+        # restart each of the two staggered states every `window` steps, half a window apart
+        z0 = new | ((a % self.window) == 0)
+        z1 = new | (((a - half) % self.window == 0) & (a >= half))
+        h0[:, z0, 0] = 0
+        c0[:, z0, 0] = 0
+        h0[:, z1, 1] = 0
+        c0[:, z1, 1] = 0
+        x = np.repeat(np.asarray(feats, dtype=np.float32), 2, axis=0)  # (2n, F)
+        h0 = h0.reshape(cfg.layers, 2 * n, hid)
+        c0 = c0.reshape(cfg.layers, 2 * n, hid)
+        h1 = np.empty_like(h0)
+        c1 = np.empty_like(c0)
+        inp = x
+        for layer, (w, b) in enumerate(self._w):
+            g = _mm(np.concatenate([inp, h0[layer]], axis=1), w) + b
+            i = _sigmoid(g[:, :hid])
+            f = _sigmoid(g[:, hid : 2 * hid])
+            gg = np.tanh(g[:, 2 * hid : 3 * hid])
+            o = _sigmoid(g[:, 3 * hid :])
+            c1[layer] = f * c0[layer] + i * gg
+            h1[layer] = o * np.tanh(c1[layer])
+            inp = h1[layer]
+        self.h[:, rows] = h1.reshape(cfg.layers, n, 2, hid)
+        self.c[:, rows] = c1.reshape(cfg.layers, n, 2, hid)
+        age0 = a % self.window
+        age1 = np.where(a >= half, (a - half) % self.window, -1)
+        use_old = (age1 > age0).astype(np.int64)
+        self.age[rows] = a + 1
+        out = inp.reshape(n, 2, hid)[np.arange(n), use_old]
+        w1, b1, w2, b2 = self._head
+        logits = _mm(np.maximum(_mm(out, w1) + b1, 0.0), w2) + b2
+        logits -= logits.max(axis=1, keepdims=True)
+        e = np.exp(logits)
+        return e / e.sum(axis=1, keepdims=True)

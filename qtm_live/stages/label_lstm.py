@@ -10,7 +10,9 @@ Alignment, in order of preference: the pelvis body frame of the pelvis stage's
 `meta["pelvis"]["positions"]` (measured or carried SPINE / LWAIST / RWAIST; else the points it
 pins, `meta["pelvis"]["points"]`): the frame the network was trained in; else `meta["transform"]`
 from the align stage, else the last frame's transform, else a translation to the centroid of
-the usable points (no rotation: accuracy then drops until a pelvis is found).
+the usable points. Until a first pelvis or transform arrives the network is not stepped
+(features in an unaligned frame would only pollute the tracks' evidence): points stay
+unlabelled, as in the offline method, which needs its pelvis detection before labelling.
 
 Track identity: `frame.track_ids` where known (stitched), else the source trajectory id.
 The checkpoint: `context.extras["checkpoint"]` (a path or a loaded Checkpoint), else the
@@ -30,9 +32,15 @@ from qtm_live.frame import Flag, Frame
 from qtm_live.labeller.assign import assign_labels
 from qtm_live.labeller.checkpoint import Checkpoint, load_checkpoint
 from qtm_live.labeller.evidence import Evidence
-from qtm_live.labeller.features import KinematicsTracker, apply_transform, body_frame, frame_features
+from qtm_live.labeller.features import (
+    KinematicsTracker,
+    apply_transform,
+    body_frame,
+    frame_features,
+)
 from qtm_live.labeller.model import IncrementalLSTM
 from qtm_live.labeller.postprocess import procrustes_fill, rigid_check
+from qtm_live.labeller.slots import Slots
 from qtm_live.session import Revision
 from qtm_live.stages.base import Stage, StageParams, register_stage
 
@@ -80,7 +88,7 @@ class LabelLstm(Stage):
 
     # -- setup -----------------------------------------------------------------------------
     def _load(self) -> None:
-        torch.set_num_threads(min(torch.get_num_threads(), 2))
+        torch.set_num_threads(1)  # shared cores: one thread is faster than two contending
         p: LabelLstmParams = self.params  # type: ignore[assignment]
         ckpt = _resolve_checkpoint(self.context.extras.get("checkpoint"), p.checkpoint)
         ms = self.context.markerset
@@ -111,8 +119,11 @@ class LabelLstm(Stage):
         self._lstm = IncrementalLSTM(self._ckpt.net)
         self._evidence = Evidence(cfg.n_classes, self.params.decay)  # type: ignore[attr-defined]
         self._kin = KinematicsTracker()
-        self._label: dict[int, int] = {}
-        self._last_seen: dict[int, int] = {}
+        # per-track label and last frame seen, in rows handed out by track key
+        self._slots = Slots()
+        self._label = np.full(self._slots.capacity, -1, dtype=np.int64)
+        self._last_seen = np.zeros(self._slots.capacity, dtype=np.int64)
+        self._row_key = np.zeros(self._slots.capacity, dtype=np.int64)
         self._transform: np.ndarray | None = None
         self._count = 0
         self._steps = 0
@@ -120,10 +131,11 @@ class LabelLstm(Stage):
 
     # -- helpers ---------------------------------------------------------------------------
     def _stride(self) -> int:
-        return max(1, int(round(self.context.rate / TRAIN_RATE)))
+        return max(1, round(self.context.rate / TRAIN_RATE))
 
-    def _align(self, frame: Frame, usable_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Transform world->aligned for this frame and the pinned labels (n,) per frame point."""
+    def _align(self, frame: Frame, usable_idx: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        """Transform world->aligned for this frame (None before any pelvis) and the pinned
+        labels (n,) per frame point."""
         pinned = np.full(frame.n, -1, dtype=np.int64)
         pel = frame.meta.get("pelvis")
         t = None
@@ -142,7 +154,9 @@ class LabelLstm(Stage):
                     cand = body_frame(ppos[0], ppos[1], ppos[2])
                     if np.isfinite(cand).all():
                         t, self.alignment_source = cand, "pelvis"
-        if t is None and frame.meta.get("transform") is not None:
+        al = frame.meta.get("alignment")
+        no_pelvis_yet = hasattr(al, "get") and al.get("source") == "none"
+        if t is None and frame.meta.get("transform") is not None and not no_pelvis_yet:
             cand = np.asarray(frame.meta["transform"], dtype=np.float64)
             if cand.shape == (4, 4) and np.isfinite(cand).all():
                 t, self.alignment_source = cand, "transform"
@@ -153,6 +167,7 @@ class LabelLstm(Stage):
             if len(usable_idx):
                 t[:3, 3] = -frame.positions[usable_idx].mean(axis=0)
             self.alignment_source = "centroid"
+            return None, pinned
         else:
             self._transform = t
         return t, pinned
@@ -162,7 +177,6 @@ class LabelLstm(Stage):
         assert self._ckpt is not None
         p: LabelLstmParams = self.params  # type: ignore[assignment]
         cfg = self._ckpt.cfg
-        n_mk = cfg.n_classes - 1
         self._count += 1
         usable = frame.usable
         uidx = np.flatnonzero(usable)
@@ -170,17 +184,27 @@ class LabelLstm(Stage):
         keys = keys_all[uidx]
         t, pinned_all = self._align(frame, uidx)
         stride = self._stride()
-        if (self._count - 1) % stride == 0:
+        if t is not None and (self._count - 1) % stride == 0:
             # step the LSTM on the training-rate grid (every other frame at 200 Hz): the
             # network's dynamics and the velocity features are those of 100 Hz
             self._steps += 1
             pos = apply_transform(t, frame.positions[uidx])
-            vel, acc = self._kin.update(keys, pos, self._steps, stride / self.context.rate)
+            # kinematics in the world frame: relative speed magnitudes do not depend on the
+            # frame, and this way the body frame's jitter does not enter them
+            vel, acc = self._kin.update(keys, frame.positions[uidx], self._steps, stride / self.context.rate)
             feats = frame_features(pos, vel, acc, cfg.k, self._ckpt.normaliser, cfg.five_input)
             prob = self._lstm.step(keys, feats)
             self._evidence.add(keys, prob)
         mlp, w = self._evidence.mean_logp(keys)
-        current = np.array([self._label.get(k, -1) for k in keys.tolist()], dtype=np.int64)
+        rows, new = self._slots.rows(keys)
+        if self._slots.capacity > len(self._label):
+            grow = self._slots.capacity - len(self._label)
+            self._label = np.concatenate([self._label, np.full(grow, -1, np.int64)])
+            self._last_seen = np.concatenate([self._last_seen, np.zeros(grow, np.int64)])
+            self._row_key = np.concatenate([self._row_key, np.zeros(grow, np.int64)])
+        self._label[rows[new]] = -1
+        self._row_key[rows] = keys
+        current = self._label[rows]
         lab_u, conf_u = assign_labels(
             mlp, w, current, pinned_all[uidx], min_prob=p.min_prob, hysteresis=p.hysteresis, weight_cap=p.weight_cap
         )
@@ -207,23 +231,19 @@ class LabelLstm(Stage):
         # revisions: a present track whose label changes from one label to another / to none
         names = self.context.markerset.labels
         revisions = []
-        for j, i in enumerate(uidx.tolist()):
-            k = int(keys[j])
-            old = self._label.get(k, -1)
-            new = int(labels[i])
-            if old >= 0 and new != old:
-                revisions.append(
-                    Revision(
-                        track_id=k, from_frame=frame.number, old_label=names[old],
-                        new_label=names[new] if new >= 0 else None,
-                        reason="label_lstm: evidence" if new >= 0 else "label_lstm: label dropped",
-                    )
+        new_lab = labels[uidx]
+        changed = np.flatnonzero((current >= 0) & (new_lab != current))
+        for j in changed.tolist():
+            old, nl = int(current[j]), int(new_lab[j])
+            revisions.append(
+                Revision(
+                    track_id=int(keys[j]), from_frame=frame.number, old_label=names[old],
+                    new_label=names[nl] if nl >= 0 else None,
+                    reason="label_lstm: evidence" if nl >= 0 else "label_lstm: label dropped",
                 )
-            if new >= 0:
-                self._label[k] = new
-            else:
-                self._label.pop(k, None)
-            self._last_seen[k] = self._count
+            )
+        self._label[rows] = new_lab
+        self._last_seen[rows] = self._count
         flags = frame.flags.copy()
         flags[not_marker] |= np.uint16(Flag.NOT_A_MARKER)
         self._forget()
@@ -236,15 +256,16 @@ class LabelLstm(Stage):
         return frame.evolve(labels=labels.astype(np.int16), confidences=conf, flags=flags, meta_update=meta)
 
     def _forget(self) -> None:
+        """Drop the state of tracks unseen for `forget_after_frames` (memory stays bounded)."""
         if self._count % 50:
             return
         horizon = self._count - self.params.forget_after_frames  # type: ignore[attr-defined]
-        old = [k for k, f in self._last_seen.items() if f < horizon]
-        if not old:
+        used = np.fromiter(self._slots.row.values(), dtype=np.int64, count=len(self._slots))
+        stale = used[self._last_seen[used] < horizon]
+        if not len(stale):
             return
+        old = self._row_key[stale].tolist()
         self._lstm.forget(old)
         self._evidence.forget(old)
-        for k in old:
-            self._last_seen.pop(k, None)
-            self._label.pop(k, None)
-        self._kin.forget_older_than(self._steps - self.params.forget_after_frames)  # type: ignore[attr-defined]
+        self._kin.forget(old)
+        self._slots.release(old)

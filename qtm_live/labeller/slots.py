@@ -1,0 +1,55 @@
+"""Rows of per-track state arrays, handed out by track key.
+
+The labeller keeps per-track state (LSTM h and c, evidence sums, last position) in arrays
+with one row per track, so a frame's tracks are gathered and scattered with one fancy index
+instead of a Python loop over dicts. Rows of forgotten tracks are reused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Slots:
+    def __init__(self, capacity: int = 64):
+        self.row: dict[int, int] = {}
+        self.free: list[int] = list(range(capacity - 1, -1, -1))
+        self.capacity = capacity
+
+    def rows(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Row per key (new keys get a free row) and a mask of the keys that are new."""
+        out = np.empty(len(keys), dtype=np.int64)
+        new = np.zeros(len(keys), dtype=bool)
+        get = self.row.get
+        for i, k in enumerate(keys.tolist()):
+            r = get(k)
+            if r is None:
+                if not self.free:
+                    self._grow()
+                r = self.free.pop()
+                self.row[k] = r
+                new[i] = True
+            out[i] = r
+        return out, new
+
+    def lookup(self, keys: np.ndarray) -> np.ndarray:
+        """Row per key, -1 for keys without one."""
+        get = self.row.get
+        return np.fromiter((get(k, -1) for k in keys.tolist()), dtype=np.int64, count=len(keys))
+
+    def release(self, keys) -> list[int]:
+        freed = []
+        for k in keys:
+            r = self.row.pop(k, None)
+            if r is not None:
+                self.free.append(r)
+                freed.append(r)
+        return freed
+
+    def _grow(self) -> None:
+        old = self.capacity
+        self.capacity *= 2
+        self.free.extend(range(self.capacity - 1, old - 1, -1))
+
+    def __len__(self) -> int:
+        return len(self.row)
