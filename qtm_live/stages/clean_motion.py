@@ -48,7 +48,11 @@ class CleanMotion(Stage):
     def reset(self) -> None:
         p: CleanMotionParams = self.params  # type: ignore[assignment]
         rate = self.context.rate
-        self.table = TrajectoryTable(history=4, evict_after=max(1, int(p.forget_after_s * rate)))
+        # Derivatives are taken over a fixed ~10 ms step whatever the rate: finite differences
+        # of measurement jitter grow with rate^k (k = 1, 2, 3), so at 200 Hz single-frame
+        # jerk of a still marker would already reach the floors.
+        self._stride = max(1, round(rate / 100.0))
+        self.table = TrajectoryTable(history=3 * self._stride + 1, evict_after=max(1, int(p.forget_after_s * rate)))
         self.table.add_column("sums", np.float64, (3,), 0.0)
         self.table.add_column("counts", np.int64, (3,), 0)
         self.table.add_column("abnormal", np.bool_, (), False)
@@ -68,14 +72,15 @@ class CleanMotion(Stage):
         t = self.table
         rows = t.update(n_now, frame.ids[idx], frame.positions[idx])
         consec = t.consecutive(rows, n_now)
-        h = t["hist"][rows].astype(np.float64)
-        rate = self.context.rate
+        s = self._stride
+        h = t["hist"][rows][:, :: s].astype(np.float64)  # samples s frames apart, newest first
+        inv = self.context.rate / s  # 1 / dt
         # Finite differences of the newest consecutive samples (NaN where too few).
-        v = np.linalg.norm(h[:, 0] - h[:, 1], axis=1) * rate
-        a = np.linalg.norm(h[:, 0] - 2 * h[:, 1] + h[:, 2], axis=1) * rate**2
-        j = np.linalg.norm(h[:, 0] - 3 * h[:, 1] + 3 * h[:, 2] - h[:, 3], axis=1) * rate**3
+        v = np.linalg.norm(h[:, 0] - h[:, 1], axis=1) * inv
+        a = np.linalg.norm(h[:, 0] - 2 * h[:, 1] + h[:, 2], axis=1) * inv**2
+        j = np.linalg.norm(h[:, 0] - 3 * h[:, 1] + 3 * h[:, 2] - h[:, 3], axis=1) * inv**3
         inst = np.stack([v, a, j], axis=1)
-        have = consec[:, None] >= np.array([2, 3, 4])[None, :]
+        have = consec[:, None] >= (np.array([1, 2, 3]) * s + 1)[None, :]
         sums = t["sums"]
         counts = t["counts"]
         sums[rows] += np.where(have, inst, 0.0)

@@ -43,7 +43,7 @@ from qtm_live.stitching.types import Join, Loss, Track, TrackRevision
 class StitchParams(StageParams):
     max_gap_s: float = Field(default=3.0, gt=0, description="give a lost marker up after this long")
     min_keep_s: float = Field(default=0.3, ge=0, description="a lost track is kept at least this long ...")
-    keep_life_factor: float = Field(default=2.0, ge=0, description="... and this many times as long as it was seen "
+    keep_life_factor: float = Field(default=4.0, ge=0, description="... and this many times as long as it was seen "
                                     "(at most max_gap_s)")
     gate: float = Field(default=3.0, gt=0, description="join only within this many prediction spreads")
     min_track_frames: int = Field(default=3, ge=1, description="shorter tracks are never join targets")
@@ -52,8 +52,8 @@ class StitchParams(StageParams):
     sigma0_mm: float = Field(default=8.0, gt=0, description="spread of a motion prediction one frame ahead")
     sigma_speed_mm_s: float = Field(default=400.0, ge=0, description="spread growth with the gap (velocity error)")
     sigma_accel_mm_s2: float = Field(default=4000.0, ge=0, description="spread growth with the gap squared")
-    max_sigma_mm: float = Field(default=150.0, gt=0, description="largest motion spread")
-    max_join_sigma_mm: float = Field(default=150.0, gt=0, description="no join on a prediction looser than this")
+    max_sigma_mm: float = Field(default=200.0, gt=0, description="largest motion spread")
+    max_join_sigma_mm: float = Field(default=200.0, gt=0, description="no join on a prediction looser than this")
     min_spacing_mm: float = Field(default=50.0, ge=0, description="a birth or loss this close to another point "
                                   "is probably a ghost or its host: never joined")
     max_neighbour_error_mm: float = Field(default=60.0, gt=0, description="neighbours that predicted worse are unused")
@@ -68,6 +68,8 @@ class StitchParams(StageParams):
     sigma_soft_mm: float = Field(default=35.0, gt=0, description="spread on a non-rigid segment (thorax)")
     verify_s: float = Field(default=0.5, ge=0, description="a join can be revised for this long")
     verify_bad_frames: int = Field(default=3, ge=1, description="consecutive contradicting frames to revise")
+    verify_segments: bool = Field(default=False, description="revise joins that leave their labelled rigid segment "
+                                  "(off: on the synthetic set it undid correct joins, see bench_stitch)")
     use_segments: bool = Field(default=True, description="predict from labelled segment neighbours")
     use_neighbours: bool = Field(default=True, description="predict from tracks that moved rigidly with it")
     neighbour_min_frames: int = Field(default=10, ge=1, description="tracks this long get neighbours at their loss")
@@ -191,12 +193,15 @@ class Stitch(Stage):
         """Each loss's prediction: the tightest of own motion, moving neighbours, segment."""
         pred, sigma = self.motion.predict(losses, frame)
         for i, loss in enumerate(losses):
+            nb = None
             if loss.nb_tracks.size:
                 nb = self.neighbour.predict_one(loss.position, loss.nb_tracks, loss.nb_positions, loss.val_error,
                                                 frame - loss.frame, tracks_now, pos_now)
                 if nb is not None and nb[1] < sigma[i]:
                     pred[i], sigma[i] = nb
-            if labels_now is not None and loss.neighbour_labels.size:
+            # The labelled segment is the fallback: the moving neighbours were validated on
+            # this marker's own recent motion, the segment model only assumed rigid.
+            if nb is None and labels_now is not None and loss.neighbour_labels.size:
                 seg = self.segment.predict_one(loss, frame, labels_now, pos_now)
                 if seg is not None and seg[1] < sigma[i]:
                     pred[i], sigma[i] = seg
@@ -253,7 +258,9 @@ class Stitch(Stage):
                     track = store.tracks.get(tid)
                     if track is None or track.tracklet != tracklet or track.lost:
                         continue
-                    if track.join is not None and track.join.tracklet == tracklet and tracklet in flagged_ids:
+                    join = track.join
+                    if (join is not None and join.tracklet == tracklet and n - join.frame <= self.verify_frames
+                            and tracklet in flagged_ids):
                         revisions.append(self._detach(track, "the joined tracklet was flagged by cleaning", active=False))
                         continue
                     row = int(table.rows_of(np.array([tracklet]))[0])
@@ -338,7 +345,8 @@ class Stitch(Stage):
                 track.tracklet = tracklet
                 store.mark_found(track)
                 self._set_row(int(rows[i]), track, c)
-                self._joined[track.track_id] = track
+                if self.params.verify_segments:  # type: ignore[attr-defined]
+                    self._joined[track.track_id] = track
                 joins_out.append((tracklet, track.track_id, track.join.prev_tracklet, round(c, 4)))
                 joined[b] = True
             for b in np.flatnonzero(~joined).tolist():
@@ -347,7 +355,7 @@ class Stitch(Stage):
             track_of = table["track"][rows]
 
         # 4. Verify recent joins against their segment (needs labels).
-        if self._joined:
+        if self._joined and self.params.verify_segments:  # type: ignore[attr-defined]
             revisions += self._verify(frame, n, idx, pos, track_of, labels_now)
             track_of = table["track"][rows]
 

@@ -18,7 +18,7 @@ _IMPOSSIBLE = 1e6
 
 
 class HungarianAssociator:
-    def __init__(self, gate: float = 3.0, ambiguity_ratio: float = 0.0, max_sigma_mm: float = 150.0):
+    def __init__(self, gate: float = 3.0, ambiguity_ratio: float = 0.0, max_sigma_mm: float = 200.0):
         self.gate = gate
         self.max_sigma = max_sigma_mm
         # Reject a join whose runner-up cost is within this ratio of its own (0 = never).
