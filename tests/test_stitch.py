@@ -89,7 +89,8 @@ def test_join_revised_when_the_joined_tracklet_is_flagged():
     assert joined and revised_frames
     revs = [r for o in revised_frames for r in o.meta["revisions"]]
     assert all(isinstance(r, TrackRevision) for r in revs)
-    assert {r.tracklet_id for r in revs} == set(joined)
+    last = s.frames[-1].number
+    assert {r.tracklet_id for r in revs} == {t for t, n in joined.items() if last - n >= 3}
     r = revs[0]
     assert r.old_track_id == r.track_id and r.new_track_id == -1 and "flagged" in r.reason
     assert r.from_frame == joined[r.tracklet_id]
