@@ -59,6 +59,9 @@ class CleanMotion(Stage):
         self.table.add_column("why", np.int8, (), -1)
         self._fill_frames = max(1, round(p.fill_level * p.fill_window_s * rate))
         self._floors = np.array([p.min_speed_mm_s, p.min_accel_mm_s2, p.min_jerk_mm_s3])
+        inv = rate / self._stride  # 1 / dt of the differences
+        self._scales = np.array([inv, inv**2, inv**3])
+        self._need = np.array([1, 2, 3]) * self._stride + 1  # consecutive samples each needs
         self._last_number: int | None = None
 
     def step(self, frame: Frame) -> Frame:
@@ -74,23 +77,24 @@ class CleanMotion(Stage):
         consec = t.consecutive(rows, n_now)
         s = self._stride
         h = t["hist"][rows][:, :: s].astype(np.float64)  # samples s frames apart, newest first
-        inv = self.context.rate / s  # 1 / dt
-        # Finite differences of the newest consecutive samples (NaN where too few).
-        v = np.linalg.norm(h[:, 0] - h[:, 1], axis=1) * inv
-        a = np.linalg.norm(h[:, 0] - 2 * h[:, 1] + h[:, 2], axis=1) * inv**2
-        j = np.linalg.norm(h[:, 0] - 3 * h[:, 1] + 3 * h[:, 2] - h[:, 3], axis=1) * inv**3
-        inst = np.stack([v, a, j], axis=1)
-        have = consec[:, None] >= (np.array([1, 2, 3]) * s + 1)[None, :]
+        # Velocity, acceleration, jerk as finite differences of the newest consecutive
+        # samples, all three in one array op; NaN rows where a sample is missing.
+        d = np.stack([h[:, 0] - h[:, 1], h[:, 0] - 2 * h[:, 1] + h[:, 2],
+                      h[:, 0] - 3 * h[:, 1] + 3 * h[:, 2] - h[:, 3]], axis=1)
+        inst = np.sqrt((d * d).sum(-1)) * self._scales
+        have = consec[:, None] >= self._need
+        inst[~have] = 0.0
         sums = t["sums"]
         counts = t["counts"]
-        sums[rows] += np.where(have, inst, 0.0)
+        sums[rows] += inst
         counts[rows] += have
         cnt = counts[rows]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            means = np.where(cnt > 0, sums[rows] / np.maximum(cnt, 1), np.nan)
+        means = sums[rows] / np.maximum(cnt, 1)
+        means[cnt == 0] = np.nan
         young = t["count"][rows] < self._fill_frames
         eligible = young & ~t["abnormal"][rows]
-        if eligible.any():
+        # A trajectory is flagged only above the floors: test the profile only when one is.
+        if eligible.any() and (means[eligible] > self._floors).any():
             newly, why = self._abnormal(means, ~young)
             newly &= eligible
             if newly.any():

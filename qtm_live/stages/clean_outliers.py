@@ -52,7 +52,10 @@ class CleanOutliers(Stage):
             return np.zeros(3)
         old = age >= p.min_age_frames
         base = pos[old] if old.sum() >= p.min_points else pos
-        return np.median(base, axis=0)
+        # Median per axis (a sort of a few dozen rows is cheaper than np.median's machinery).
+        srt = np.sort(base, axis=0)
+        k = srt.shape[0]
+        return 0.5 * (srt[(k - 1) // 2] + srt[k // 2])
 
     def step(self, frame: Frame) -> Frame:
         p: CleanOutliersParams = self.params  # type: ignore[assignment]
@@ -72,6 +75,8 @@ class CleanOutliers(Stage):
         if idx.size < p.min_points:
             return frame
         d = np.sqrt(((pos - self._reference(pos, age)) ** 2).sum(1))
+        if not (d > p.min_distance_mm).any():
+            return frame  # nothing beyond the floor: nothing can be flagged
         out = np.zeros(idx.size, bool)
         old = age >= p.min_age_frames
         profile = old if old.sum() >= p.min_points else np.ones(idx.size, bool)

@@ -40,6 +40,14 @@ from qtm_live.stitching.store import TrackStore
 from qtm_live.stitching.types import Join, Loss, Track, TrackRevision
 
 
+def _member(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
+    """values in sorted_set (np.isin without its sort of both arrays; both are small)."""
+    if sorted_set.size == 0:
+        return np.zeros(values.shape, bool)
+    pos = np.minimum(np.searchsorted(sorted_set, values), sorted_set.size - 1)
+    return sorted_set[pos] == values
+
+
 class StitchParams(StageParams):
     max_gap_s: float = Field(default=3.0, gt=0, description="give a lost marker up after this long")
     min_keep_s: float = Field(default=0.3, ge=0, description="a lost track is kept at least this long ...")
@@ -250,8 +258,9 @@ class Stitch(Stage):
         joins_out: list[tuple[int, int, int, float]] = []
 
         # 1. Losses: tracklets active last frame that are not usable now.
+        ids_sorted = np.sort(ids)
         if self._active_tracklets.size:
-            gone = ~np.isin(self._active_tracklets, ids)
+            gone = ~_member(self._active_tracklets, ids_sorted)
             if gone.any():
                 flagged_ids = frame.ids[~frame.usable]
                 for tracklet, tid in zip(self._active_tracklets[gone].tolist(), self._active_tracks[gone].tolist()):
@@ -276,8 +285,8 @@ class Stitch(Stage):
         # Resumptions: a lost track's own tracklet id came back after a gap.
         track_of = table["track"][rows]
         if store.lost:
-            lost_ids = np.fromiter(store.lost.keys(), np.int64, len(store.lost))
-            for i in np.flatnonzero(np.isin(track_of, lost_ids)).tolist():
+            lost_ids = np.sort(np.fromiter(store.lost.keys(), np.int64, len(store.lost)))
+            for i in np.flatnonzero(_member(track_of, lost_ids)).tolist():
                 track = store.lost.get(int(track_of[i]))
                 if track is not None and track.tracklet == int(ids[i]):
                     track.n_frames -= int(table["count"][rows[i]]) - 1  # counted again at its next loss

@@ -148,7 +148,7 @@ class NeighbourPredictor:
 
     def __init__(self, rate: float, max_neighbours: int = 3, min_common: int = 10, max_distance_sd_mm: float = 20.0,
                  sigma_min_mm: float = 6.0, error_gain: float = 1.5, growth_mm_s: float = 80.0,
-                 growth_translation_mm_s: float = 250.0, n_check: int = 5):
+                 growth_translation_mm_s: float = 250.0, n_check: int = 5, radius_mm: float = 800.0):
         self.rate = rate
         self.max_neighbours = max_neighbours
         self.min_common = min_common
@@ -159,6 +159,7 @@ class NeighbourPredictor:
         # One neighbour gives translation only: an unseen rotation makes the error grow faster.
         self.growth_translation = growth_translation_mm_s
         self.n_check = n_check
+        self.radius = radius_mm
 
     def choose(self, slot: int, last_frame: int, frames: np.ndarray, ring: np.ndarray, slot_track: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -169,8 +170,9 @@ class NeighbourPredictor:
             return none
         t0 = int(at[0])
         own = ring[:, slot]  # (W, 3)
-        # Only tracks seen in the loss frame can carry the marker: look at those alone.
-        present = np.flatnonzero(np.isfinite(ring[t0, :, 0]) & (slot_track >= 0))
+        # Only tracks seen in the loss frame, and near it, can carry the marker.
+        near = ((ring[t0] - own[t0]) ** 2).sum(1) <= self.radius**2  # False where NaN
+        present = np.flatnonzero(near & (slot_track >= 0))
         present = present[present != slot]
         if present.size == 0:
             return none
