@@ -1,4 +1,22 @@
-# The default live pipeline. Each entry names a registered stage and its parameters
-# (see `qtm-live stages` for the list and every parameter's default).
+# The default live pipeline, in order. Each entry names a registered stage and its parameters
+# (each stage's Params model in qtm_live/stages/ lists them with their thesis defaults).
+# Every stage is causal with delay_frames 0.
 stages:
-  - stage: passthrough
+  # cleaning: flag (never delete) points that must not be labelled
+  - stage: clean_invalid       # NaN, all-zero, absurd coordinates
+  - stage: clean_overlap       # two points closer than 6 mm are one marker
+  - stage: clean_static        # static extraneous markers (calibration L-frame), thesis 4.3.2.1
+  - stage: clean_outliers      # far outliers from the per-frame norm profile, thesis 4.3.2.2
+  - stage: clean_motion        # short-lived points with abnormal motion, thesis 4.3.2.3
+  # tracklets: build them where the input has no ids, then join reappearing markers
+  - stage: track
+  - stage: stitch
+  # the pelvis triangle, left/right, and the body frame the labeller works in
+  - stage: pelvis
+  - stage: align
+    params: {mode: body}
+  # labelling: the LSTM labels; the geometry labeller cross-checks (disagreement in stats)
+  - stage: label_lstm
+  - stage: label_geometry
+  # output only: bridge short gaps of labelled markers (status predicted, never measured)
+  - stage: gapfill
