@@ -168,6 +168,27 @@ def main() -> int:
                 accs.append(s["acc"])
                 print(line(f"{name[:22]} s{seed} {cal_mode[:5]}", s, secs, raw.n_frames))
             print(f"   {cal_mode}: mean {np.mean(accs):.2f}%  worst take {np.min(accs):.2f}%")
+    print("== live cross-check stage label_geometry (pelvis stage before it), per frame, vs truth")
+    from qtm_live.c3dio import recording_frames
+    from qtm_live.stages.base import StageContext, build_stage
+
+    for spec in DEFAULT_SET[:3]:
+        tk = spec.generate()
+        ctx = StageContext(markerset=ms, rate=tk.raw.rate)
+        pel, geo = build_stage("pelvis", {}, ctx), build_stage("label_geometry", {}, ctx)
+        pl = np.asarray(tk.truth.point_label)
+        ok = tot = noise = 0
+        times = []
+        for f in recording_frames(tk.raw):
+            f = pel.step(f)
+            t0 = time.perf_counter_ns()
+            g = geo.step(f)
+            times.append(time.perf_counter_ns() - t0)
+            gl, truth = g.meta["geometry_labels"], pl[g.ids]
+            v = truth >= 0
+            ok, tot, noise = ok + int((gl[v] == truth[v]).sum()), tot + int(v.sum()), noise + int(((gl >= 0) & ~v).sum())
+        print(f"{spec.name:34s} live geometry labels {100 * ok / tot:.2f}% correct, noise labelled {noise}, "
+              f"stage median {np.median(times) / 1e6:.2f} ms/frame, p99 {np.percentile(times, 99) / 1e6:.2f} ms")
     seconds = 20.0 if args.quick else 60.0
     tk = generate_take(["front_crawl", "turn", "breaststroke", "backstroke", "float_supine"], [seconds / 5] * 5, seed=777)
     result, secs = run_clean(tk.raw, ms, None, False, tmp, tk.truth)
