@@ -211,6 +211,12 @@ def noisy_stream(seconds: float, n_noise: int = 30, seed: int = 0) -> tuple[list
 
 def timing(seconds: float) -> dict:
     frames, rate = noisy_stream(seconds)
+    # The bench holds every input frame in memory, which a live run does not: keep the
+    # garbage collector from walking them (gc.freeze) so its pauses are the stages' own.
+    import gc
+
+    gc.collect()
+    gc.freeze()
     ctx = StageContext(rate=rate)
     stages = [build_stage(n, {}, ctx) for n in ALL]
     per = np.zeros((len(frames), len(stages)))
@@ -224,7 +230,9 @@ def timing(seconds: float) -> dict:
     warm = per[min(200, len(per) // 4):]
     total = warm.sum(1)
     n_points = np.mean([len(f) for f in frames])
-    print(f"\n== cost per frame ({len(frames)} frames at {rate:.0f} Hz, {n_points:.1f} points per frame on average)")
+    load = Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
+    print(f"\n== cost per frame ({len(frames)} frames at {rate:.0f} Hz, {n_points:.1f} points per frame on average; "
+          f"load average {load})")
     out = {}
     for k, s in enumerate(stages):
         med, p99 = np.median(warm[:, k]), np.percentile(warm[:, k], 99)

@@ -1,22 +1,29 @@
 """Incremental tracklet stitching: a stable track id per physical marker (thesis 4.2.2).
 
 A passive marker gets a new trajectory id each time it is lost and found again. At the frame a
-new tracklet appears (no look-ahead) the stitcher decides whether it continues a lost marker:
-each lost track predicts where it should be now (from its segment neighbours once the labeller
-has labelled them, else from its own motion; `qtm_live.stitching.predictor`), births and
-losses are gated and assigned by the Hungarian algorithm (`associator`), and a birth nothing
-fits starts a new track (`initiator`). Lost tracks are given up after `max_gap_s`
-(`deleter`).
+new tracklet appears (no look-ahead, `delay_frames` = 0) the stitcher decides whether it
+continues a lost marker. Each lost track predicts where it should be now
+(`qtm_live.stitching.predictor`), taking the tightest of: its own damped constant-velocity
+motion; the tracks that moved rigidly with it just before the loss (chosen by how little their
+distance to it varied, validated on its own recent motion: this needs no labels); and, once
+the labeller has labelled them, its marker-set segment neighbours (the fallback when no moving
+neighbour is visible). Births and losses are gated and assigned by the Hungarian algorithm on
+the Gaussian negative log-likelihood (`associator`); a birth nothing fits starts a new track
+(`initiator`); lost tracks are given up after a time that grows with how long they were seen,
+up to `max_gap_s` (`deleter`). Births right next to another point (ghosts), losses that had a
+point right next to them, and births whose residual is well above the frame's established
+points (ghosts reconstruct badly) are never joined.
 
 A join is revised when later evidence contradicts it: the joined tracklet is flagged by a
-cleaning stage, or, once labels exist, it drifts away from where its rigid segment says it
-should be. The tracklet then gets a new track id, the old track is lost again (and may be
-joined later), and a `TrackRevision` goes to `frame.meta["revisions"]`.
+cleaning stage within `verify_s`, or (with `verify_segments: true`) it drifts away from where
+its labelled rigid segment puts it. The tracklet then loses the track (a new one, or none if
+flagged), the old track is lost again (and may be joined later), and a `TrackRevision` goes to
+`frame.meta["revisions"]`.
 
 Outputs: `frame.track_ids` on unflagged points; `frame.meta["stitch"]` = {"joins": list of
 (tracklet id, track id, previous tracklet id, confidence) made in this frame, "confidence":
-per-point float32 confidence of the join that gave the point its track (1 when the tracklet
-began its track, 0 for flagged points)}.
+per-point float32 confidence of the join that gave the point's tracklet its track (1 when the
+tracklet began its track, 0 for flagged points)}.
 
 Labels come from the labeller of previous frames through a `StitchFeedback` in
 `context.extras["stitch_feedback"]` (see `qtm_live.stitching.feedback`); labels already on the
