@@ -87,7 +87,7 @@ class StitchParams(StageParams):
                                   "(off: on the synthetic set it undid correct joins, see bench_stitch)")
     use_segments: bool = Field(default=True, description="predict from labelled segment neighbours")
     use_neighbours: bool = Field(default=True, description="predict from tracks that moved rigidly with it")
-    neighbour_min_frames: int = Field(default=10, ge=1, description="tracks this long get neighbours at their loss")
+    neighbour_min_frames: int = Field(default=20, ge=1, description="tracks this long get neighbours at their loss")
     max_speed_mm_s: float = Field(default=4000.0, gt=0, description="coarse reach of a lost marker before any "
                                   "prediction is made (speed x gap + 200 mm)")
     neighbour_window_s: float = Field(default=0.5, gt=0, description="history used to choose those neighbours")
