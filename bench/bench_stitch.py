@@ -127,6 +127,9 @@ def report(title: str, scores: list[tuple[str, Score]]) -> dict:
     for fl in Flag:
         if fl.name in total.flagged_by:
             print(f"    {fl.name:16s} {fmt_pct(total.flagged_by[fl.name], total.marker_points)}")
+    n_noise = sum(total.noise_points.values())
+    per_stage = ", ".join(f"{fl.name} {total.noise_flagged_by[fl.name]}" for fl in Flag if fl.name in total.noise_flagged_by)
+    print(f"  noise points flagged, per stage (of {n_noise}; a point can carry several flags): {per_stage}")
     for kd in sorted(total.noise_points):
         print(f"  noise '{kd}' points kept (unflagged): {fmt_pct(total.noise_kept.get(kd, 0), total.noise_points[kd])}")
     if total.static_first_flag_s:
@@ -139,6 +142,7 @@ def report(title: str, scores: list[tuple[str, Score]]) -> dict:
         "fragments_before": total.fragments_before, "fragments_after": total.fragments_after,
         "marker_flagged_fraction": total.marker_flagged / max(1, total.marker_points),
         "flagged_by": total.flagged_by, "noise_kept": total.noise_kept, "noise_points": total.noise_points,
+        "noise_flagged_by": total.noise_flagged_by,
         "static_first_flag_s_max": max(total.static_first_flag_s.values()) if total.static_first_flag_s else None,
         "extraneous_flagged": len(total.static_first_flag_s),
     }

@@ -29,6 +29,7 @@ class Score:
     flagged_by: dict[str, int] = field(default_factory=dict)  # marker points flagged, per flag
     noise_points: dict[str, int] = field(default_factory=dict)  # per kind
     noise_kept: dict[str, int] = field(default_factory=dict)
+    noise_flagged_by: dict[str, int] = field(default_factory=dict)  # noise points flagged, per flag
     joins: int = 0
     joins_correct: int = 0
     joins_noise_only: int = 0
@@ -64,7 +65,8 @@ class Score:
         for name in ("marker_points", "joins", "joins_correct", "joins_noise_only", "joins_revised",
                      "joins_correct_after_revision", "joins_after_revision", "pairs_possible", "pairs_joined"):
             setattr(out, name, getattr(self, name) + getattr(other, name))
-        for name in ("flagged_by", "noise_points", "noise_kept", "pairs_possible_gap", "pairs_joined_gap"):
+        for name in ("flagged_by", "noise_points", "noise_kept", "noise_flagged_by", "pairs_possible_gap",
+                     "pairs_joined_gap"):
             a, b = getattr(self, name), getattr(other, name)
             setattr(out, name, {k: a.get(k, 0) + b.get(k, 0) for k in set(a) | set(b)})
         n_a, n_b = self.marker_points, other.marker_points
@@ -105,6 +107,11 @@ def score(frames: Iterable[Frame], point_label: np.ndarray, kind: list[str], rat
             k = int(((mflags & np.uint16(fl)) != 0).sum())
             if k:
                 s.flagged_by[fl.name] = s.flagged_by.get(fl.name, 0) + k
+        nflags = flags[~is_marker]
+        for fl in flag_names:
+            k = int(((nflags & np.uint16(fl)) != 0).sum())
+            if k:
+                s.noise_flagged_by[fl.name] = s.noise_flagged_by.get(fl.name, 0) + k
         for i in np.flatnonzero(~is_marker).tolist():
             kd = kind[ids[i]]
             s.noise_points[kd] = s.noise_points.get(kd, 0) + 1
