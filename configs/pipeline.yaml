@@ -4,12 +4,12 @@
 stages:
   # cleaning: flag (never delete) points that must not be labelled
   - stage: clean_invalid       # NaN, all-zero, absurd coordinates
+  - stage: track               # builds tracklet ids where the input has none (later stages need ids)
   - stage: clean_overlap       # two points closer than 6 mm are one marker
   - stage: clean_static        # static extraneous markers (calibration L-frame), thesis 4.3.2.1
   - stage: clean_outliers      # far outliers from the per-frame norm profile, thesis 4.3.2.2
   - stage: clean_motion        # short-lived points with abnormal motion, thesis 4.3.2.3
-  # tracklets: build them where the input has no ids, then join reappearing markers
-  - stage: track
+  # tracklets: join a reappearing marker's new tracklet to the one it lost
   - stage: stitch
   # the pelvis triangle, left/right, and the body frame the labeller works in
   - stage: pelvis
