@@ -2,8 +2,10 @@
 
     .venv/bin/python bench/bench_e2e.py [--seconds 20] [--config configs/pipeline.yaml] [--json out.json]
 
-One process, one clock (time.perf_counter_ns): the replay server stamps each frame as it
-writes it to the socket, a real websockets client stamps its labelled frame on receipt.
+Three processes, as in use: the replay server (standing in for QTM), the labeller (source,
+pipeline, WebSocket server) and a WebSocket client (standing in for a dashboard). The replay
+stamps each frame as it writes it, the client stamps each labelled frame on receipt, both with
+CLOCK_MONOTONIC (time.perf_counter_ns on Linux), so the difference is the end-to-end latency.
 Paced at the take's rate (100 Hz). Targets: median < 3 ms, p99 < 10 ms.
 """
 
@@ -12,79 +14,66 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+PEERS = str(ROOT / "bench" / "e2e_peers.py")
 
 
-async def measure(seconds: float, config: str | None, take=None) -> dict:
-    import websockets
-
+async def measure(seconds: float, config: str | None) -> dict:
     from qtm_live.live import LiveApp, LiveOptions
     from qtm_live.pipeline import Pipeline, load_pipeline_config
     from qtm_live.stages.base import StageContext
-    from replay.server import ReplayServer
-    from replay.take import ReplayTake
+    from qtm_live.synth import generate_take
 
-    if take is None:
-        from qtm_live.synth import generate_take
-
-        take = generate_take(["front_crawl", "treading_clap"], [seconds / 2, seconds / 2], seed=5).raw
-    sent: dict[int, int] = {}
-
-    class StampingReplay(ReplayServer):
-        async def deliver(self, played):
-            sent[played.number] = time.perf_counter_ns()
-            await super().deliver(played)
-
-    replay = StampingReplay(ReplayTake.from_recording(take), port=0, speed=1.0)
-    await replay.start()
-    ctx = StageContext(rate=take.rate)
+    tmp = Path(tempfile.mkdtemp(prefix="qtm-live-e2e-"))
+    take = generate_take(["front_crawl", "treading_clap"], [seconds / 2, seconds / 2], seed=5)
+    take.write(tmp / "take.c3d")
+    portfile, sent_file, got_file = tmp / "port", tmp / "sent.json", tmp / "got.json"
+    replay = subprocess.Popen([sys.executable, PEERS, "replay", str(tmp / "take.c3d"), str(portfile),
+                               str(sent_file), str(seconds)])
+    for _ in range(200):
+        if portfile.exists() and portfile.read_text():
+            break
+        await asyncio.sleep(0.05)
+    ctx = StageContext(rate=take.raw.rate)
     pipeline = Pipeline.from_config(load_pipeline_config(config), ctx)
-    app = LiveApp(
-        LiveOptions(qtm_port=replay.port, ws_port=0, console=False, exit_at_end=True),
-        pipeline, ctx,
-    )
+    app = LiveApp(LiveOptions(qtm_port=int(portfile.read_text()), ws_port=0, console=False), pipeline, ctx)
     await app.start()
-    received: dict[int, int] = {}
-
-    async def client():
-        async with websockets.connect(app.stream_server.ws_url, max_size=2**22) as ws:
-            async for text in ws:
-                t = time.perf_counter_ns()
-                msg = json.loads(text)
-                if msg.get("type") == "frame":
-                    received[msg["frame"]] = t
-
-    ctask = asyncio.create_task(client())
-    await asyncio.sleep(0.3)  # client connected before the take flows
-    try:
-        await app.run()
-    finally:
-        ctask.cancel()
-        await asyncio.gather(ctask, return_exceptions=True)
-        await app.close()
-        await replay.close()
-    common = sorted(set(sent) & set(received))
-    lat = np.array([(received[n] - sent[n]) / 1e6 for n in common])
+    client = subprocess.Popen([sys.executable, PEERS, "client", app.stream_server.ws_url, str(got_file)])
+    await asyncio.sleep(1.0)  # the client is connected before the take flows
+    run = asyncio.create_task(app.run())
+    t0 = time.monotonic()
+    while replay.poll() is None and time.monotonic() - t0 < seconds + 30:
+        await asyncio.sleep(0.2)
     st = app.runtime.stats()
+    await app.source.stop()
+    await asyncio.gather(run, return_exceptions=True)
+    await app.close()
+    client.wait(10)
+    sent = {int(k): v for k, v in json.loads(sent_file.read_text()).items()}
+    got = {int(k): v for k, v in json.loads(got_file.read_text()).items()}
+    common = sorted(set(sent) & set(got))
+    lat = np.array([(got[n] - sent[n]) / 1e6 for n in common])
     return {
         "frames_sent": len(sent),
-        "frames_received_by_client": len(received),
+        "frames_received_by_client": len(got),
         "median_ms": float(np.median(lat)) if lat.size else None,
         "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
         "max_ms": float(lat.max()) if lat.size else None,
         "pipeline_delay_frames": pipeline.delay_frames,
-        "stages": {k: v for k, v in st.stages.items()},
-        "latency_samples_ms": [round(float(x), 4) for x in lat],
-        "stage_samples_ms": {
-            k: [round(x / 1e6, 5) for x in t.samples] for k, t in pipeline.timers.items()
-        },
+        "source_to_pipeline_out_ms": st.latency_ms,
+        "stages": dict(st.stages),
         "stage_names": [s.name for s in pipeline.stages],
+        "latency_samples_ms": [round(float(x), 4) for x in lat],
+        "stage_samples_ms": {k: [round(x / 1e6, 5) for x in t.samples] for k, t in pipeline.timers.items()},
     }
 
 
@@ -97,10 +86,14 @@ def main(argv=None) -> dict:
     a = ap.parse_args(argv)
     res = asyncio.run(measure(10.0 if a.quick else a.seconds, a.config))
     print(
-        f"end-to-end latency (replay send -> WebSocket receipt, 100 Hz, stages: {', '.join(res['stage_names'])}): "
-        f"median {res['median_ms']:.2f} ms, p99 {res['p99_ms']:.2f} ms, max {res['max_ms']:.2f} ms; "
-        f"{res['frames_received_by_client']}/{res['frames_sent']} frames received; declared delay {res['pipeline_delay_frames']} frames"
+        f"end-to-end latency (replay send -> WebSocket client receipt, 3 processes, 100 Hz, stages: "
+        f"{', '.join(res['stage_names'])}): median {res['median_ms']:.2f} ms, p99 {res['p99_ms']:.2f} ms, "
+        f"max {res['max_ms']:.2f} ms; {res['frames_received_by_client']}/{res['frames_sent']} frames received; "
+        f"declared delay {res['pipeline_delay_frames']} frames"
     )
+    lat = res["source_to_pipeline_out_ms"]
+    if lat:
+        print(f"  of which source receipt -> pipeline output: median {lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms")
     for k, v in res["stages"].items():
         print(f"  stage {k}: median {v['median_ms']:.3f} ms, p99 {v['p99_ms']:.3f} ms")
     if a.json:

@@ -15,8 +15,11 @@ stages:
   - stage: pelvis
   - stage: align
     params: {mode: body}
-  # labelling: the LSTM labels; the geometry labeller cross-checks (disagreement in stats)
+  # labelling
   - stage: label_lstm
-  - stage: label_geometry
   # output only: bridge short gaps of labelled markers (status predicted, never measured)
   - stage: gapfill
+  # the geometry labeller cross-checks the LSTM's labels (disagreement rate in the stats);
+  # it changes nothing that is published, so it runs after publishing, off the latency path
+  - stage: label_geometry
+    after_publish: true

@@ -5,6 +5,10 @@ Config (configs/pipeline.yaml):
     stages:
       - stage: passthrough          # a registered stage name
         params: {}                  # that stage's Params (unknown keys rejected)
+        after_publish: false        # true: a monitor that runs after the frame is published
+
+A monitor stage (a cross-check, say) never changes what is published, so it runs after the
+sinks have the frame, off the latency path; it sees the published frame's measured points.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from qtm_live.config_io import load_yaml_model
-from qtm_live.frame import Frame
+from qtm_live.frame import Frame, Status
 from qtm_live.stages.base import Stage, StageContext, build_stage
 
 DEFAULT_PIPELINE = Path(__file__).resolve().parent.parent / "configs" / "pipeline.yaml"
@@ -29,6 +33,7 @@ class StageEntry(BaseModel):
     stage: str
     params: dict[str, Any] = Field(default_factory=dict)
     enabled: bool = True
+    after_publish: bool = False
 
 
 class PipelineConfig(BaseModel):
@@ -61,9 +66,14 @@ class StageTimer:
 class Pipeline:
     """Runs frames through stages in order; times each stage."""
 
-    def __init__(self, stages: list[Stage], timing_window: int = 2000):
+    def __init__(self, stages: list[Stage], timing_window: int = 2000, monitors: list[Stage] | None = None):
         self.stages = stages
+        self.monitors = list(monitors or [])
         self.timers = {self._key(i, s): StageTimer(timing_window) for i, s in enumerate(stages)}
+        n = len(stages)
+        self.monitor_timers = {
+            self._key(n + i, s) + " (after publish)": StageTimer(timing_window) for i, s in enumerate(self.monitors)
+        }
         self.frames_processed = 0
 
     @staticmethod
@@ -72,12 +82,14 @@ class Pipeline:
 
     @classmethod
     def from_config(cls, config: PipelineConfig, context: StageContext) -> Pipeline:
-        stages = [
-            build_stage(e.stage, e.params, context, where=f"stages.{i}: ")
+        built = [
+            (e, build_stage(e.stage, e.params, context, where=f"stages.{i}: "))
             for i, e in enumerate(config.stages)
             if e.enabled
         ]
-        return cls(stages, timing_window=config.timing_window)
+        stages = [s for e, s in built if not e.after_publish]
+        monitors = [s for e, s in built if e.after_publish]
+        return cls(stages, timing_window=config.timing_window, monitors=monitors)
 
     @property
     def delay_frames(self) -> int:
@@ -85,12 +97,12 @@ class Pipeline:
         return sum(s.delay_frames for s in self.stages)
 
     def reset(self) -> None:
-        for s in self.stages:
+        for s in self.stages + self.monitors:
             s.reset()
         self.frames_processed = 0
 
     def on_rate_change(self, rate: float) -> None:
-        for s in self.stages:
+        for s in self.stages + self.monitors:
             s.on_rate_change(rate)
 
     def step(self, frame: Frame) -> Frame:
@@ -102,5 +114,19 @@ class Pipeline:
         self.frames_processed += 1
         return frame.evolve(emitted_ns=clock())
 
+    def observe(self, frame: Frame) -> Frame | None:
+        """Run the monitor stages on a published frame's measured points (None if there are none)."""
+        if not self.monitors:
+            return None
+        frame = frame.select(frame.status == Status.MEASURED)
+        clock = time.perf_counter_ns
+        for timer, stage in zip(self.monitor_timers.values(), self.monitors):
+            t0 = clock()
+            frame = stage.step(frame)
+            timer.add(clock() - t0)
+        return frame
+
     def timing_summary(self) -> dict[str, dict[str, float]]:
-        return {key: t.summary_ms() for key, t in self.timers.items()}
+        out = {key: t.summary_ms() for key, t in self.timers.items()}
+        out.update({key: t.summary_ms() for key, t in self.monitor_timers.items()})
+        return out

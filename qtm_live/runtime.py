@@ -111,16 +111,30 @@ class Runtime:
         self.frames_done += 1
         self.frames_out.tick(out.emitted_ns)
         self.latencies_ns.append(out.emitted_ns - out.received_ns)
-        dis = out.meta.get("disagreement")
-        if isinstance(dis, dict) and "fraction" in dis:
-            self.disagreements.append(float(dis["fraction"]))
         for sink in self.sinks:
             self._safe(sink.on_frame, out)
         for rev in out.meta.get("revisions", ()) or ():
             if isinstance(rev, Revision):
                 for sink in self.sinks:
                     self._safe(sink.on_revision, rev)
+        if not self.pipeline.monitors:
+            self._note_disagreement(out)
         return out
+
+    def observe(self, out: Frame) -> None:
+        """Run the monitor stages on a frame already handed to the sinks."""
+        try:
+            watched = self.pipeline.observe(out)
+        except Exception:  # noqa: BLE001 - a failing monitor must not stop labelling
+            log.exception("monitor stage failed on frame %d", out.number)
+            return
+        if watched is not None:
+            self._note_disagreement(watched)
+
+    def _note_disagreement(self, frame: Frame) -> None:
+        dis = frame.meta.get("disagreement")
+        if isinstance(dis, dict) and "fraction" in dis:
+            self.disagreements.append(float(dis["fraction"]))
 
     def _safe(self, fn, arg) -> None:
         try:
@@ -174,7 +188,10 @@ class Runtime:
                     if item is None:
                         continue
                 if isinstance(item, Frame):
-                    self.handle_frame(item)
+                    out = self.handle_frame(item)
+                    if out is not None and self.pipeline.monitors:
+                        await asyncio.sleep(0)  # let the sinks' writers send before monitoring
+                        self.observe(out)
                 elif isinstance(item, SessionStarted):
                     self.handle_session(item)
                 elif isinstance(item, TakeEnded):

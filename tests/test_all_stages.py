@@ -54,3 +54,25 @@ def test_default_pipeline_labels_the_bundled_take():
     assert pipe.delay_frames == 0
     assert out.label.size == int(rec.present.sum())
     assert (out.label >= 0).mean() > 0.5  # most points of a swimmer get a label
+
+
+def test_monitor_stage_runs_after_publishing_and_feeds_disagreement():
+    """label_geometry is `after_publish`: published frames carry no geometry output, the
+    runtime's stats still get the disagreement rate."""
+    from qtm_live.markerset import load_markerset
+    from qtm_live.runtime import Runtime
+    from tests.test_source import CollectSink
+
+    rec = read_c3d(TAKE).slice_frames(0, 200)
+    ctx = StageContext(rate=rec.rate)
+    pipe = Pipeline.from_config(load_pipeline_config(), ctx)
+    assert [m.name for m in pipe.monitors] == ["label_geometry"]
+    sink = CollectSink()
+    rt = Runtime(pipe, [sink], load_markerset())
+    for f in recording_frames(rec):
+        out = rt.handle_frame(f)
+        rt.observe(out)
+    assert len(sink.frames) == 200
+    assert all("geometry_labels" not in f.meta for f in sink.frames)
+    assert rt.stats().disagreement_rate is not None
+    assert any(k.endswith("(after publish)") for k in rt.stats().stages)
