@@ -7,6 +7,7 @@ only enqueues, the runtime consumes, sinks queue and return.
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import signal
 from dataclasses import dataclass, field
@@ -105,6 +106,10 @@ class LiveApp:
             on_decoded=lambda f: self.source.note_frame_number(f.number),
             after_item=self.source.resume_if_drained,
         )
+        # Everything built so far lives for the whole run: keep it out of the cyclic GC's
+        # scans, which otherwise show up as multi-millisecond stalls in the latency tail.
+        gc.collect()
+        gc.freeze()
 
     async def run(self) -> str:
         assert self.source is not None and self.runtime is not None
