@@ -41,6 +41,7 @@ class LiveOptions:
     rt_out_port: int | None = None
     rt_out_host: str = "127.0.0.1"
     redis_url: str | None = None
+    redis_prefix: str = "qtm-live"
     console: bool = True
     duration: float | None = None
     exit_at_end: bool = False
@@ -84,7 +85,7 @@ class LiveApp:
         if o.redis_url:
             from server.redis_sink import RedisSink
 
-            sink = RedisSink(o.redis_url)
+            sink = RedisSink(o.redis_url, prefix=o.redis_prefix)
             await sink.start()
             self.sinks.append(sink)
         if o.console:

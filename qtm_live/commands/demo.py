@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
         rt_out_port=args.rt_out,
         rt_out_host=args.rt_out_host,
         redis_url=args.redis,
+        redis_prefix=args.redis_prefix,
         console=not args.quiet,
         duration=args.duration,
     )

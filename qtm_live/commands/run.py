@@ -43,6 +43,7 @@ def add_publish_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--rt-out", type=int, metavar="PORT", help="republish labelled frames as a QTM RT server")
     g.add_argument("--rt-out-host", default="127.0.0.1", help="bind address of --rt-out")
     g.add_argument("--redis", metavar="URL", help="also publish to Redis Streams (redis://host:port)")
+    g.add_argument("--redis-prefix", default="qtm-live", help="Redis key prefix (one per pool)")
     g.add_argument("--quiet", action="store_true", help="no per-second status line")
     g.add_argument("--duration", type=float, help="stop after this many seconds")
 
@@ -76,6 +77,7 @@ def options_from_args(args: argparse.Namespace) -> LiveOptions:
         rt_out_port=args.rt_out,
         rt_out_host=args.rt_out_host,
         redis_url=args.redis,
+        redis_prefix=args.redis_prefix,
         console=not args.quiet,
         duration=args.duration,
         exit_at_end=args.exit_at_end or (args.replay is not None and not args.loop),
