@@ -9,9 +9,9 @@ Test sets:
             172-343 corrupted with reorientation (qtm_live.synth.corrupt.corrupt_recording).
   isb       calibration on qualisys_isb_200hz_swimmer21.c3d (frames 0-169); test on frames
             170-339 of qualisys_isb_200hz.c3d mapped to the swimmer set, corrupted, reoriented.
-Pipelines: `full` = clean_invalid, clean_overlap, clean_static, clean_outliers, clean_motion,
-stitch, pelvis, align, label_lstm (the causal chain of `qtm-live label`); ablations drop
-clean_static (the extraneous-marker stage), the calibration, or use the 3-input checkpoint.
+Pipeline: the stages of configs/pipeline.yaml up to publishing (the causal chain `qtm-live
+label` runs: cleaning, stitch, pelvis, align, label_lstm, gapfill); ablations drop clean_static
+(the extraneous-marker stage), the calibration, or use the 3-input checkpoint.
 Cost: the label_lstm stage alone per frame on a 100 Hz stream with 21 markers + ~30 noise points.
 """
 
@@ -34,7 +34,7 @@ from qtm_live.labeller.checkpoint import load_checkpoint
 from qtm_live.markerset import load_markerset
 from qtm_live.metrics import score
 from qtm_live.offline import label_recording
-from qtm_live.pipeline import Pipeline
+from qtm_live.pipeline import Pipeline, load_pipeline_config
 from qtm_live.stages import catalog  # noqa: F401 - registers every stage
 from qtm_live.stages.base import STAGES, StageContext, build_stage
 
@@ -45,7 +45,6 @@ ISB_MAP = {
     "RKNEE": "R_FLE", "LCALF": "L_WAND2", "RCALF": "R_WAND2", "LANKLE": "L_FAL", "RANKLE": "R_FAL",
     "LELBOW": "L_HLE", "RELBOW": "R_HLE", "LHAND": "L_RSP", "RHAND": "R_RSP",
 }
-CLEAN = ["clean_invalid", "clean_overlap", "clean_static", "clean_outliers", "clean_motion"]
 
 
 def isb_to_swimmer(rec: Recording, ms) -> Recording:
@@ -62,12 +61,29 @@ def isb_to_swimmer(rec: Recording, ms) -> Recording:
     return Recording(list(ms.labels), rec.rate, pos, res, rec.first_frame, rec.source + " (swimmer map)")
 
 
+def pipeline_entries(extraneous: bool = True) -> list[tuple[str, dict]]:
+    """The stages of configs/pipeline.yaml up to publishing (what `qtm-live label` runs),
+    label_lstm included; without `extraneous`, clean_static is left out."""
+    cfg = load_pipeline_config()
+    out = []
+    for e in cfg.stages:
+        if not e.enabled or e.after_publish or e.stage not in STAGES:
+            continue
+        if not extraneous and e.stage == "clean_static":
+            continue
+        out.append((e.stage, dict(e.params)))
+    if not any(n == "label_lstm" for n, _ in out):
+        out.append(("label_lstm", {}))
+    return out
+
+
 def make_pipeline(ms, rate, ckpt, calibration, *, extraneous=True, label_params=None) -> Pipeline:
     ctx = StageContext(markerset=ms, rate=rate, calibration=calibration, extras={"checkpoint": ckpt})
-    names = [n for n in CLEAN if n in STAGES and (extraneous or n != "clean_static")]
-    names += [n for n in ("stitch", "pelvis", "align") if n in STAGES]
-    stages = [build_stage(n, None, ctx) for n in names]
-    stages.append(build_stage("label_lstm", label_params or {}, ctx))
+    stages = []
+    for name, params in pipeline_entries(extraneous):
+        if name == "label_lstm":
+            params = {**params, **(label_params or {})}
+        stages.append(build_stage(name, params, ctx))
     return Pipeline(stages)
 
 
@@ -174,7 +190,7 @@ def main() -> int:
     ms = load_markerset()
     ckpt = load_checkpoint(args.checkpoint)
     print(f"checkpoint: {args.checkpoint or 'default'}  {ckpt.record.get('command', '')}")
-    print(f"pipeline: {' '.join([n for n in CLEAN + ['stitch', 'pelvis', 'align'] if n in STAGES] + ['label_lstm'])}")
+    print(f"pipeline (configs/pipeline.yaml up to publishing): {' '.join(n for n, _ in pipeline_entries())}")
 
     def run_set(title, ck, extraneous=True, calibrated=True, heldout=True, real=True):
         print(f"\n== {title}")

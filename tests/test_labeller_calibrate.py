@@ -42,3 +42,15 @@ def test_missing_labels_are_named():
                     residuals=np.zeros((5, 2), np.float32), source="trial.c3d")
     with pytest.raises(InputFileError, match="trial.c3d: labelled trial lacks marker-set labels LSHO"):
         calibrate(tiny_checkpoint(), rec, MS, seconds=0)
+
+
+def test_stage_takes_the_subject_geometry_from_context_calibration(shared_c3d):
+    from qtm_live.stages import catalog  # noqa: F401
+    from qtm_live.stages.base import StageContext, build_stage
+
+    rec = read_c3d(shared_c3d("qualisys_gait_cgm2_1_swimmer21.c3d")).slice_frames(0, 100)
+    ctx = StageContext(markerset=MS, calibration=rec, extras={"checkpoint": tiny_checkpoint()})
+    stage = build_stage("label_lstm", {"calibration_finetune_s": 0}, ctx)
+    i, j = MS.index["LKNEE"], MS.index["LHIP"]
+    pos = rec.select_points(MS.labels).positions
+    assert stage._mean[i, j] == pytest.approx(np.linalg.norm(pos[:, i] - pos[:, j], axis=1).mean(), rel=1e-6)

@@ -97,6 +97,7 @@ def corrupt_labelled(
     noise_points: float = 8.0,
     extraneous: int = 3,
     reorient: bool = True,
+    drop_prob: float = 0.4,
     name: str = "",
 ) -> LabelledTake:
     """A raw take from clean labelled positions (T, M, 3) (NaN allowed where a marker is absent).
@@ -104,6 +105,9 @@ def corrupt_labelled(
     ghost_rate: new ghost tracklets per second (each 3-40 frames, 5-60 mm from a marker);
     noise_points: mean number of short-lived random points per frame inside the body's box;
     extraneous: static points for the whole take, near the body's path.
+    drop_prob: chance that one marker (not a pelvis marker: those carry the alignment) is
+    missing for the whole take, as a marker that fell off; the network must then not hand its
+    label to a neighbour.
     """
     t_len, n_mk, _ = clean.shape
     pos = clean.astype(np.float64).copy()
@@ -113,6 +117,9 @@ def corrupt_labelled(
         pos = pos @ r.T + off
     pelvis = pos[:, list(pelvis_idx), :].copy()
     pos = pos + rng.normal(0.0, noise_mm, pos.shape)
+    if rng.random() < drop_prob:
+        others = [m for m in range(n_mk) if m not in pelvis_idx]
+        pos[:, int(rng.choice(others))] = np.nan
     cols: list[np.ndarray] = []
     labels: list[int] = []
     for m in range(n_mk):

@@ -9,9 +9,10 @@ the samples of a batch, which per-frame inference cannot honour.
 batched call: O(tracks) per frame, no re-running of windows. The window of "up to 1 s" is
 kept by two staggered states per track, each restarted every `window` frames half a window
 apart; the output comes from the older one, so the network always sees between window/2 and
-window frames of history, the lengths it was trained on. Measured (bench/bench_labeller.py):
-stepping per frame costs about the same per frame as re-running a batch of windows every few
-frames costs per frame amortised, with no added latency, so stepping was chosen.
+window frames of history, the lengths it was trained on. The alternative, re-running every
+track's last `window` frames as a batch every s frames, costs window / s LSTM steps per track
+per frame (20 for a 100-frame window every 5 frames) against 2 here, and adds up to s frames
+of latency; stepping was chosen (bench/bench_labeller.py prints the stage's cost per frame).
 """
 
 from __future__ import annotations
