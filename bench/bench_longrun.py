@@ -282,7 +282,7 @@ async def main_async(a) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="18,000 frames (3 min of input)")
+    ap.add_argument("--quick", action="store_true", help="8,000 frames (80 s of input)")
     ap.add_argument("--frames", type=int, default=360_000)
     ap.add_argument("--sample-s", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=7)
@@ -290,7 +290,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     if a.quick:
-        a.frames, a.sample_s = 18_000, 5.0
+        a.frames, a.sample_s = 8_000, 2.0
     res = asyncio.run(main_async(a))
     print(f"long run: {res['frames_processed']} frames in {res['wall_s']} s ({res['frames_per_s']} frames/s), "
           f"pipeline: {', '.join(res['pipeline'])}")
