@@ -21,6 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="pipeline config YAML")
     p.add_argument("--markerset", help=argparse.SUPPRESS)
     p.add_argument("--calibration", help="labelled trial of this subject")
+    p.add_argument("--checkpoint", help="labeller checkpoint (default: shipped)")
     add_publish_arguments(p)
     p.set_defaults(func=run)
 
