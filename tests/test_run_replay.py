@@ -71,6 +71,24 @@ def test_run_command_bad_input_is_one_line_error(tmp_path):
     assert "bad.c3d" in out.stderr and "Traceback" not in out.stderr
 
 
+async def _replay_through(rec, pipeline, *, speed, overrides):
+    """Run `rec` through an in-process replay, the live source and `pipeline`; collect output."""
+    app = LiveApp(
+        LiveOptions(replay_recording=rec, speed=speed, ws=False, console=False, exit_at_end=True,
+                    source_overrides=overrides),
+        pipeline,
+        StageContext(rate=rec.rate),
+    )
+    sink = CollectSink()
+    await app.start()
+    app.runtime.sinks.append(sink)
+    try:
+        await app.run()
+    finally:
+        await app.close()
+    return app, sink
+
+
 class _Slow(PassThrough):
     name = "test_slow"
 
@@ -84,19 +102,7 @@ class _Slow(PassThrough):
 async def test_max_speed_replay_into_a_slow_pipeline_loses_nothing(shared_c3d):
     """At --speed max our own replay is read with TCP backpressure, not drop-oldest."""
     rec = read_c3d(shared_c3d("raw_kneeltorun_240hz.c3d")).slice_frames(0, 300)
-    app = LiveApp(
-        LiveOptions(replay_recording=rec, speed=None, ws=False, console=False, exit_at_end=True,
-                    source_overrides={"queue_size": 16}),
-        Pipeline([_Slow()]),
-        StageContext(rate=rec.rate),
-    )
-    sink = CollectSink()
-    await app.start()
-    app.runtime.sinks.append(sink)
-    try:
-        await app.run()
-    finally:
-        await app.close()
+    app, sink = await _replay_through(rec, Pipeline([_Slow()]), speed=None, overrides={"queue_size": 16})
     assert app.source.params.lossless
     assert app.source.queue.dropped == 0
     assert len(sink.frames) == 300
@@ -115,19 +121,7 @@ async def test_live_source_falling_behind_drops_oldest_and_counts(shared_c3d):
             time.sleep(0.008)  # 8 ms per frame at 240 Hz input (4.2 ms period)
             return frame
 
-    app = LiveApp(
-        LiveOptions(replay_recording=rec, speed=1.0, ws=False, console=False, exit_at_end=True,
-                    source_overrides={"queue_size": 8}),
-        Pipeline([_VerySlow()]),
-        StageContext(rate=rec.rate),
-    )
-    sink = CollectSink()
-    await app.start()
-    app.runtime.sinks.append(sink)
-    try:
-        await app.run()
-    finally:
-        await app.close()
+    app, sink = await _replay_through(rec, Pipeline([_VerySlow()]), speed=1.0, overrides={"queue_size": 8})
     dropped = app.source.queue.dropped
     assert dropped > 0
     assert len(sink.frames) + dropped == app.source.frames_received

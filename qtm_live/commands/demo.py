@@ -7,9 +7,9 @@ import asyncio
 from pathlib import Path
 
 from qtm_live.assembly import build_context, build_pipeline
-from qtm_live.commands.run import add_publish_arguments, parse_speed
+from qtm_live.commands.run import add_publish_arguments, parse_speed, publish_options
 from qtm_live.errors import ConfigError
-from qtm_live.live import LiveOptions, run_live
+from qtm_live.live import run_live
 
 DEMO_TAKE = Path(__file__).resolve().parents[2] / "tests" / "data" / "synth_d02_front_crawl.c3d"
 
@@ -31,21 +31,6 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.take}: demo take not found (it ships in tests/data/; regenerate with `qtm-live synth`)")
     context = build_context(args)
     pipeline = build_pipeline(args, context)
-    options = LiveOptions(
-        replay_path=args.take,
-        speed=args.speed,
-        loop=True,
-        ws=True,
-        ws_host=args.ws_host,
-        ws_port=args.ws_port,
-        token=args.token,
-        allowed_origins=tuple(args.allow_origin),
-        rt_out_port=args.rt_out,
-        rt_out_host=args.rt_out_host,
-        redis_url=args.redis,
-        redis_prefix=args.redis_prefix,
-        console=not args.quiet,
-        duration=args.duration,
-    )
+    options = publish_options(args, replay_path=args.take, speed=args.speed, loop=True)
     print("qtm-live demo: replaying", args.take, "- open the dashboard URL below; Ctrl-C stops")
     return asyncio.run(run_live(options, pipeline, context))

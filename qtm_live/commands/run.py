@@ -64,11 +64,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def options_from_args(args: argparse.Namespace) -> LiveOptions:
-    o = LiveOptions(
-        components=args.components,
-        speed=args.speed,
-        loop=args.loop,
+def publish_options(args: argparse.Namespace, **source: object) -> LiveOptions:
+    """LiveOptions from the publishing arguments (shared with `demo`) plus source settings."""
+    if args.ws_host not in ("127.0.0.1", "localhost", "::1") and not args.token and not args.no_ws:
+        print(f"warning: serving on {args.ws_host} without --token: anyone who can reach it can read the stream")
+    return LiveOptions(
         ws=not args.no_ws,
         ws_host=args.ws_host,
         ws_port=args.ws_port,
@@ -80,6 +80,16 @@ def options_from_args(args: argparse.Namespace) -> LiveOptions:
         redis_prefix=args.redis_prefix,
         console=not args.quiet,
         duration=args.duration,
+        **source,
+    )
+
+
+def options_from_args(args: argparse.Namespace) -> LiveOptions:
+    o = publish_options(
+        args,
+        components=args.components,
+        speed=args.speed,
+        loop=args.loop,
         exit_at_end=args.exit_at_end or (args.replay is not None and not args.loop),
     )
     if args.qtm:
@@ -88,8 +98,6 @@ def options_from_args(args: argparse.Namespace) -> LiveOptions:
         o.replay_path = args.replay
         if args.corrupt:
             o.corrupt_seed = args.seed
-    if args.ws_host not in ("127.0.0.1", "localhost", "::1") and not args.token and not args.no_ws:
-        print(f"warning: serving on {args.ws_host} without --token: anyone who can reach it can read the stream")
     return o
 
 
