@@ -89,6 +89,20 @@ class Frame:
         n = None
         for name, (dtype, tail) in _PER_POINT.items():
             value = getattr(self, name)
+            if (
+                type(value) is np.ndarray
+                and value.dtype == dtype
+                and not value.flags.writeable
+                and value.ndim == len(tail) + 1
+            ):
+                # Fast path (most fields on every evolve()): already a read-only array of the
+                # right dtype, e.g. carried over from the frame this one evolved from. It is
+                # kept as is, as _frozen would; only its shape needs checking.
+                if n is None:
+                    n = value.shape[0]
+                if value.shape != (n, *tail):
+                    raise ValueError(f"Frame.{name} has shape {value.shape}, expected {(n, *tail)}")
+                continue
             if value is None:
                 if name in ("positions", "ids"):
                     raise ValueError(f"Frame.{name} is required")

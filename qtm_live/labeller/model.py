@@ -144,13 +144,17 @@ class IncrementalLSTM:
         c1 = np.empty_like(c0)
         inp = x
         for layer, (w, b) in enumerate(self._w):
-            g = _mm(np.concatenate([inp, h0[layer]], axis=1), w) + b
-            i = _sigmoid(g[:, :hid])
-            f = _sigmoid(g[:, hid : 2 * hid])
+            g = _mm(np.concatenate([inp, h0[layer]], axis=1), w)
+            g += b
+            # gates in place (elementwise, the same arithmetic as one call per gate): i and f
+            # are adjacent columns, so one sigmoid covers both
+            i_f = _sigmoid(g[:, : 2 * hid])
             gg = np.tanh(g[:, 2 * hid : 3 * hid])
             o = _sigmoid(g[:, 3 * hid :])
-            c1[layer] = f * c0[layer] + i * gg
-            h1[layer] = o * np.tanh(c1[layer])
+            cl = c1[layer]
+            np.multiply(i_f[:, hid:], c0[layer], out=cl)
+            cl += i_f[:, :hid] * gg
+            np.multiply(o, np.tanh(cl), out=h1[layer])
             inp = h1[layer]
         self.h[:, rows] = h1.reshape(cfg.layers, n, 2, hid)
         self.c[:, rows] = c1.reshape(cfg.layers, n, 2, hid)
