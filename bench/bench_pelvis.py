@@ -41,11 +41,11 @@ SHARED = ROOT.parent / "shared" / "data" / "c3d"
 
 
 def run_take(
-    sc: scenarios.Scenario, ms, upstream: list[str]
+    sc: scenarios.Scenario, ms, upstream: list[str], params: dict | None = None
 ) -> tuple[scoring.PelvisScore, np.ndarray]:
     ctx = StageContext(markerset=ms, rate=sc.rate, calibration=sc.calibration)
     pre = [build_stage(name, {}, ctx) for name in upstream]
-    pelvis = build_stage("pelvis", {}, ctx)
+    pelvis = build_stage("pelvis", params or {}, ctx)
     align = build_stage("align", {"mode": "body"}, ctx)
     outs, cost = [], []
     for f in sc.frames:
@@ -96,18 +96,20 @@ def takes(quick: bool, ms, which: str = "default"):
             )
 
 
-def cost_take(ms, seconds: float) -> list:
-    """21 clean markers of a synthetic take plus 30 unflagged noise points per frame."""
+def cost_take(ms, seconds: float):
+    """21 clean markers of a synthetic take plus 30 unflagged noise points per frame, and its
+    first second as a calibration trial (the fast calibrated search is timed with it)."""
     from qtm_live.synth import generate_take
 
     take = generate_take(["front_crawl", "turn", "backstroke"], [seconds / 3] * 3, 7)
     frames = list(recording_frames(take.clean))
-    return scenarios.with_noise_points(frames, 30, seed=7)
+    cal = take.clean.slice_frames(0, 100)
+    return scenarios.with_noise_points(frames, 30, seed=7), cal
 
 
-def time_frames(frames, ms) -> tuple[np.ndarray, np.ndarray]:
-    ctx = StageContext(markerset=ms, rate=100.0)
-    pelvis = build_stage("pelvis", {}, ctx)
+def time_frames(frames, ms, params=None, calibration=None) -> tuple[np.ndarray, np.ndarray]:
+    ctx = StageContext(markerset=ms, rate=100.0, calibration=calibration)
+    pelvis = build_stage("pelvis", params or {}, ctx)
     align = build_stage("align", {"mode": "body"}, ctx)
     wall, cpu = [], []
     for f in frames:
@@ -116,6 +118,11 @@ def time_frames(frames, ms) -> tuple[np.ndarray, np.ndarray]:
         cpu.append(time.thread_time() - c0)
         wall.append(time.perf_counter() - t0)
     return np.array(wall) * 1e3, np.array(cpu) * 1e3
+
+
+def _delays(d) -> str:
+    """Median/max frames from a case's onset to the first right report."""
+    return f"{np.median(d):.0f}/{max(d)}" if len(d) else "-"
 
 
 def main(argv=None) -> int:
@@ -129,27 +136,41 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--upstream", default="", help="comma-separated stages to run before pelvis (e.g. stitch)"
     )
+    ap.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        help="pelvis stage parameter as key=value (e.g. fast_common_s=0 for the slow search)",
+    )
     args = ap.parse_args(argv)
+    params = {}
+    for kv in args.param:
+        key, _, value = kv.partition("=")
+        params[key] = float(value)
     ms = load_markerset()
     upstream = [s for s in args.upstream.split(",") if s]
     print(
         f"{'take':34s} {'frames':>6s} {'found<=0.3s':>12s} {'labels ok':>10s} {'false':>7s} "
-        f"{'heading<5':>9s} {'body<5':>7s} {'3 seen<5':>8s} {'carried':>7s} {'cost med/p99 ms':>16s}"
+        f"{'heading<5':>9s} {'body<5':>7s} {'3 seen<5':>8s} {'carried':>7s} {'cost med/p99 ms':>16s} "
+        f"{'delay fr':>9s}"
     )
     totals = {
         k: 0
         for k in ("cases", "found", "rep", "right", "false", "frames", "al", "h", "b", "ff", "fw")
     }
+    all_delays: list[int] = []
     worst = {"found": 1.0, "right": 1.0, "false": 0.0, "h": 1.0, "b": 1.0}
     for sc in takes(args.quick, ms, args.set):
-        s, cost = run_take(sc, ms, upstream)
+        s, cost = run_take(sc, ms, upstream, params)
         found = f"{s.cases_found}/{s.cases} {100 * s.found_rate:5.1f}%" if s.cases else "0/0"
         print(
             f"{sc.name:34s} {s.frames:6d} {found:>12s} {100 * s.labels_right_rate:9.2f}% "
             f"{100 * s.false_rate:6.2f}% {100 * s.heading_rate:8.2f}% {100 * s.body_rate:6.2f}% "
             f"{100 * s.full_rate:7.2f}% {100 * s.partial_share:6.1f}% "
-            f"{1e3 * np.median(cost):7.2f}/{1e3 * np.percentile(cost, 99):.2f}"
+            f"{1e3 * np.median(cost):7.2f}/{1e3 * np.percentile(cost, 99):.2f} "
+            f"{_delays(s.delays):>9s}"
         )
+        all_delays.extend(s.delays)
         for k, v in (
             ("cases", s.cases),
             ("found", s.cases_found),
@@ -184,12 +205,18 @@ def main(argv=None) -> int:
         f"worst take: found {100 * worst['found']:.1f}%  labels {100 * worst['right']:.2f}%  "
         f"false {100 * worst['false']:.3f}%  heading {100 * worst['h']:.2f}%  body {100 * worst['b']:.2f}%"
     )
-    frames = cost_take(ms, 6.0 if args.quick else 15.0)
-    wall, cpu = time_frames(frames, ms)
     print(
-        f"cost, 21 markers + 30 noise points, {len(frames)} frames: wall median {np.median(wall):.3f} ms "
-        f"p99 {np.percentile(wall, 99):.3f} ms; thread CPU median {np.median(cpu):.3f} ms p99 {np.percentile(cpu, 99):.3f} ms"
+        f"first report after onset (frames, found cases): {_delays(all_delays)} "
+        f"(median/max over {len(all_delays)})"
     )
+    frames, cal = cost_take(ms, 6.0 if args.quick else 15.0)
+    for what, calibration in (("", None), (", calibrated", cal)):
+        wall, cpu = time_frames(frames, ms, params, calibration)
+        print(
+            f"cost, 21 markers + 30 noise points{what}, {len(frames)} frames: wall median "
+            f"{np.median(wall):.3f} ms p99 {np.percentile(wall, 99):.3f} ms; thread CPU median "
+            f"{np.median(cpu):.3f} ms p99 {np.percentile(cpu, 99):.3f} ms"
+        )
     return 0
 
 

@@ -32,6 +32,21 @@ class Triangle:
     cost: float
     common_rows: np.ndarray  # window rows (oldest first index) where all three were seen
     size: float = 1.0  # the triangle's size against the reference (within the allowed range)
+    # Passed on fewer than min_common frames together, by matching the subject's calibrated
+    # pelvis tightly (`FastMatch`): the caller asks more of its body fit before trusting it.
+    fast: bool = False
+
+
+@dataclass(frozen=True)
+class FastMatch:
+    """The single-subject short cut: with a calibration trial the pelvis triangle is known to a
+    few mm, so a triangle matching it that closely needs only `min_common` frames together
+    (2-4) instead of the full rigidity history. Lengths are compared per waist (shorter and
+    longer spine-waist side separately, the sides being unknown), angles likewise."""
+
+    min_common: int
+    side_mm: float
+    angle_deg: float
 
 
 def _angles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -53,15 +68,20 @@ def find_triangles(
     min_common: int,
     max_triangles: int = 64,
     size_range: tuple[float, float] = (1.0, 1.0),
+    fast: FastMatch | None = None,
 ) -> list[Triangle]:
     """Candidate pelvis triangles among `slots` (the current frame's usable points).
 
     `size_range`: the subject's pelvis size against the reference is unknown without a
     calibration (a 1.55 m swimmer has a 10 % smaller pelvis than the 1.75 m marker set): each
     triangle's lengths are compared with the reference scaled by its own size, clipped to
-    this range; angles, being scale-free, carry the shape test."""
+    this range; angles, being scale-free, carry the shape test.
+
+    `fast`: triangles seen together on fewer than `min_common` frames (but at least
+    `fast.min_common`) also pass when they match the reference within its tight tolerances."""
     n = len(slots)
-    if n < 3 or window.filled < min_common:
+    need = min_common if fast is None else min(min_common, fast.min_common)
+    if n < 3 or window.filled < need:
         return []
     hist = window.ordered(slots).astype(np.float64)  # (F, n, 3)
     cur = hist[-1]
@@ -82,7 +102,7 @@ def find_triangles(
     cnt = seen.sum(axis=0)
     with np.errstate(invalid="ignore"):
         sd = np.nanstd(np.where(seen, dd, np.nan), axis=0) if dd.size else np.zeros(0)
-    rigid = (cnt >= min_common) & (sd < tol.sd_distance_mm)
+    rigid = (cnt >= need) & (sd < tol.sd_distance_mm)
     if rigid.sum() < 3:
         return []
     adj = np.zeros((n, n), bool)
@@ -100,13 +120,15 @@ def find_triangles(
         A, B, C = A[: 4 * max_triangles], B[: 4 * max_triangles], C[: 4 * max_triangles]
     pa, pb, pc = hist[:, A], hist[:, B], hist[:, C]  # (F, T, 3)
     both = np.isfinite(pa[..., 0]) & np.isfinite(pb[..., 0]) & np.isfinite(pc[..., 0])
-    ok = both.sum(axis=0) >= min_common
+    n_common = both.sum(axis=0)
+    ok = n_common >= need
     # Non-collinear in the current frame (area against the longest side squared).
     area2 = np.linalg.norm(np.cross(pb[-1] - pa[-1], pc[-1] - pa[-1]), axis=-1)
     ok &= area2 > 0.05 * np.maximum(d_now[A, B], d_now[A, C]) ** 2
     if not ok.any():
         return []
     A, B, C, pa, pb, pc, both = A[ok], B[ok], C[ok], pa[:, ok], pb[:, ok], pc[:, ok], both[:, ok]
+    n_common = n_common[ok]
     ang = _angles(pa, pb, pc)  # (F, T, 3) at A, B, C
     ang = np.where(both[..., None], ang, np.nan)
     with np.errstate(invalid="ignore"):
@@ -152,8 +174,10 @@ def find_triangles(
     k = size[t, spine]
     sw_k, ww_k = sw * k, ww * k
     good = np.all(ang_sd < tol.sd_angle_deg, axis=1)
-    good &= np.abs(d1 - d2) < tol.side_mm
-    good &= np.abs(th_w1 - th_w2) < tol.waist_angle_deg
+    # Isosceles (thesis): a subject's own asymmetry (waists on the ASIS: up to ~6 degrees
+    # between the waist angles) fails it on some frames; a tight match of that subject's
+    # triangle (below) is tested per waist instead.
+    iso = (np.abs(d1 - d2) < tol.side_mm) & (np.abs(th_w1 - th_w2) < tol.waist_angle_deg)
     if ref.spine_dominant:
         good &= th_sp > th_w1 + th_w2
     # Table 4-2: comparison with the marker set (or calibration) values.
@@ -166,6 +190,24 @@ def find_triangles(
         & (np.abs(d2 - sw_k) < tol.side_mm)
         & (np.abs(dw - ww_k) < tol.side_mm)
     )
+    is_fast = n_common < min_common
+    tight = np.zeros(len(A), bool)
+    if fast is not None:
+        # Short history: only a tight match of the subject's own triangle (per waist: the
+        # shorter spine-waist side against the shorter calibrated one, and so on).
+        lo_ref, hi_ref = sorted((ref.d_spine_left, ref.d_spine_right))
+        w_lo_ref, w_hi_ref = sorted((ref.angles[1], ref.angles[2]))
+        tight = (
+            (np.abs(np.minimum(d1, d2) - lo_ref * k) < fast.side_mm)
+            & (np.abs(np.maximum(d1, d2) - hi_ref * k) < fast.side_mm)
+            & (np.abs(dw - ww_k) < fast.side_mm)
+            & (np.abs(th_sp - m_sp) < fast.angle_deg)
+            & (np.abs(np.minimum(th_w1, th_w2) - w_lo_ref) < fast.angle_deg)
+            & (np.abs(np.maximum(th_w1, th_w2) - w_hi_ref) < fast.angle_deg)
+        )
+    # Full history: the thesis tests. Short history: only a tight match (which replaces the
+    # isosceles test at any history length, being the stricter test of the subject's shape).
+    good &= np.where(is_fast, tight, iso | tight)
     cost = (
         (np.abs(d1 - sw_k) + np.abs(d2 - sw_k) + np.abs(dw - ww_k)) / tol.side_mm
         + np.abs(th_sp - m_sp) / tol.spine_angle_deg
@@ -180,6 +222,7 @@ def find_triangles(
                 cost=float(cost[k]),
                 common_rows=np.flatnonzero(both[:, k]),
                 size=float(size[k, spine[k]]),
+                fast=bool(is_fast[k]),
             )
         )
     return out

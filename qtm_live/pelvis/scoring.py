@@ -38,6 +38,8 @@ class PelvisScore:
     body_p99_deg: float
     full_frames: int = 0  # alignment frames with all three pelvis markers measured
     full_within: int = 0  # of those, heading and body both within tolerance
+    # Per found case: frames from the onset to the first frame reporting the right pelvis.
+    delays: tuple[int, ...] = ()
 
     @property
     def full_rate(self) -> float:
@@ -114,13 +116,17 @@ def score(
                 full.append(pel.get("measured", 0) == 3)
     w = max(1, round(within_s * rate))
     cases = found = short = 0
+    delays: list[int] = []
     for t in range(n):
         if visible[t] and (t == 0 or not visible[t - 1]):
             if t + w > n or not visible[t : t + w].all():
                 short += 1
                 continue
             cases += 1
-            found += bool(correct[t : t + w].any())
+            hit = np.flatnonzero(correct[t : t + w])
+            found += bool(len(hit))
+            if len(hit):
+                delays.append(int(hit[0]))
     he, be, fu = np.array(herr), np.array(berr), np.array(full, bool)
     return PelvisScore(
         cases=cases,
@@ -137,4 +143,5 @@ def score(
         body_p99_deg=float(np.percentile(be, 99)) if len(be) else float("nan"),
         full_frames=int(fu.sum()),
         full_within=int(((he < tol_deg) & (be < tol_deg) & fu).sum()) if len(fu) else 0,
+        delays=tuple(delays),
     )

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qtm_live.pelvis import side
-from qtm_live.pelvis.candidates import Triangle, find_triangles
+from qtm_live.pelvis.candidates import FastMatch, Triangle, find_triangles
 from qtm_live.pelvis.evidence import SideEvidence
 from qtm_live.pelvis.majority_axis import majority_axis_ok
 from qtm_live.pelvis.motion import PelvisMotion
@@ -67,6 +67,14 @@ class TrackerConfig:
     anchor_fit_mm: float = 15.0
     anchor_rigid_sd_mm: float = 15.0
     max_slots: int = 256
+    # Short cut with a calibrated subject (0 frames = off): a triangle matching the subject's
+    # pelvis within fast_side_mm / fast_angle_deg on fast_min_common frames together, passing
+    # the majority-axis checks, with the body template within fast_template_mm, is taken
+    # without the full history.
+    fast_min_common: int = 0
+    fast_side_mm: float = 6.0
+    fast_angle_deg: float = 3.0
+    fast_template_mm: float = 70.0
 
 
 @dataclass
@@ -89,6 +97,12 @@ class PelvisTracker:
         self.reset()
 
     def reset(self) -> None:
+        c = self.cfg
+        self._fast = (
+            FastMatch(c.fast_min_common, c.fast_side_mm, c.fast_angle_deg)
+            if 0 < c.fast_min_common < c.min_common_frames
+            else None
+        )
         self.window = PointWindow(self.cfg.window_frames, self.cfg.max_slots)
         self.keys = np.full(3, -1, np.int64)
         self.est: np.ndarray | None = None  # (3, 3)
@@ -320,6 +334,7 @@ class PelvisTracker:
             self.tol,
             self.cfg.min_common_frames,
             size_range=self.cfg.size_range,
+            fast=self._fast,
         )
         if not self.cfg.use_majority_axis:
             return [(t, True) for t in tris]
@@ -329,14 +344,17 @@ class PelvisTracker:
         ]
 
     def _fits(
-        self, pos: np.ndarray, idx: list[int], size: float, axis_ok: bool
+        self, pos: np.ndarray, idx: list[int], size: float, axis_ok: bool, fast: bool = False
     ) -> tuple[bool, float, float]:
         """The body test of a candidate: the template gate and decoy test, and the majority-axis
         verdict, which a body template fitting closely overrides (the thesis's axis rules assume
-        its actions: arms overhead in a glide shift the centroid past 14.5 cm)."""
+        its actions: arms overhead in a glide shift the centroid past 14.5 cm). A fast candidate
+        (short history) must also fit the body template closely: its rigidity is barely tested."""
         ok, delta, score, _ = self._body_fit(pos, idx, size)
         if ok and not axis_ok:
             ok = score <= self.cfg.template_strong_mm * self.ref.scale * size
+        if ok and fast:  # the majority axis must agree too: no template override
+            ok = axis_ok and score <= self.cfg.fast_template_mm * self.ref.scale * size
         return ok, delta, score
 
     def _search(self, slots, pos, keys, points, measured, labels, label_index) -> list[int]:
@@ -353,7 +371,7 @@ class PelvisTracker:
                     if all(points[i] < 0 or points[i] == cand[i] for i in range(3)):
                         if any(self._is_banned(int(keys[c])) for c in cand):
                             continue
-                        if not self._fits(pos, cand, self.size, axis_ok)[0]:
+                        if not self._fits(pos, cand, self.size, axis_ok, tri.fast)[0]:
                             continue
                         for i in range(3):
                             if points[i] < 0:
@@ -373,7 +391,7 @@ class PelvisTracker:
         best = None
         for tri, axis_ok in tris[:8]:
             idx = [slot_to_idx[s] for s in tri.slots]
-            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok)
+            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast)
             if not ok:
                 continue  # no body around it, or the apex is more likely STOM than SPINE
             total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale * tri.size)

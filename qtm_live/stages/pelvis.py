@@ -75,6 +75,16 @@ class PelvisParams(StageParams):
     translation_max_gap_s: float = Field(1.0, ge=0)
     travel_min_speed_mm_s: float = Field(400.0, ge=0)
     travel_weight: float = Field(0.3, ge=0)
+    # Fast first detection with a calibration trial: a triangle matching the subject's own
+    # pelvis within fast_side_mm (or 2.5 measured SDs) and fast_angle_deg (or 2.5 SDs) on
+    # fast_common_s together (at least 2 frames), passing the majority-axis checks, whose body
+    # template fits within fast_template_mm (the gate is template_gate_mm; a real subject's
+    # gait scores 50-65 mm against its own calibration), is reported without waiting for
+    # min_common_s. 0 switches it off.
+    fast_common_s: float = Field(0.02, ge=0)
+    fast_side_mm: float = Field(6.0, gt=0)
+    fast_angle_deg: float = Field(3.0, gt=0)
+    fast_template_mm: float = Field(70.0, gt=0)
     set_labels: bool = True
 
 
@@ -109,6 +119,12 @@ class PelvisStage(Stage):
         )
         self.tol = base.scaled(self.ref)
         window = max(3, round(p.window_s * rate))
+        # The short cut needs the subject's own pelvis: off without a calibration trial.
+        fast_frames = (
+            max(2, round(p.fast_common_s * rate))
+            if p.fast_common_s > 0 and self.context.calibration is not None
+            else 0
+        )
         cfg = TrackerConfig(
             window_frames=window,
             min_common_frames=min(window, max(3, round(p.min_common_s * rate))),
@@ -130,6 +146,10 @@ class PelvisStage(Stage):
             if self.context.calibration is not None
             else tuple(p.subject_size_range),
             decoy_margin_mm=p.decoy_margin_mm,
+            fast_min_common=fast_frames,
+            fast_side_mm=max(p.fast_side_mm * self.ref.scale, 2.5 * self.ref.distance_sd),
+            fast_angle_deg=max(p.fast_angle_deg, 2.5 * self.ref.angle_sd),
+            fast_template_mm=p.fast_template_mm,
             majority_axis_max_points=self.context.markerset.n_markers
             + p.majority_axis_extra_points,
         )

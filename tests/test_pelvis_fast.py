@@ -1,0 +1,92 @@
+"""The calibrated short cut: a triangle matching the subject's own pelvis tightly is reported
+after a few frames together, instead of the full min_common_s history, and nothing else is."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qtm_live.c3dio import Recording, read_c3d
+from qtm_live.frame import Frame
+from qtm_live.markerset import load_markerset
+from qtm_live.pelvis import scenarios, scoring
+from qtm_live.stages.base import StageContext
+from qtm_live.stages.pelvis import PelvisStage
+from tests.test_pelvis_stage import ROLES, body_stream, roles_of, run
+
+MS = load_markerset()
+
+
+def tpose_calibration(n: int = 50, seed: int = 0) -> Recording:
+    """A labelled calibration trial of the marker set's T-pose, with 0.5 mm jitter."""
+    rng = np.random.default_rng(seed)
+    pos = MS.tpose_array[None] + rng.normal(scale=0.5, size=(n, MS.n_markers, 3))
+    return Recording(
+        labels=list(MS.labels),
+        rate=100.0,
+        positions=pos.astype(np.float32),
+        residuals=np.ones((n, MS.n_markers), np.float32),
+        source="tpose",
+    )
+
+
+def first_found(outs, truth) -> int:
+    return next(
+        i
+        for i, (o, tr) in enumerate(zip(outs, truth))
+        if o.meta["pelvis"]["state"] == "found" and roles_of(o, tr) == list(ROLES)
+    )
+
+
+def test_calibrated_subject_is_found_within_a_few_frames():
+    frames, truth = body_stream(40)
+    ctx = StageContext(markerset=MS, calibration=tpose_calibration())
+    fast = run(PelvisStage(context=ctx), frames)
+    slow = run(PelvisStage(PelvisStage.Params(fast_common_s=0), context=ctx), frames)
+    assert first_found(fast, truth) <= 3
+    assert first_found(slow, truth) >= 9  # min_common_s = 0.1 s at 100 Hz
+    for o, tr in zip(fast, truth):  # nothing else is ever reported, and sides are right
+        got = roles_of(o, tr)
+        assert all(g is None or g == r for g, r in zip(got, ROLES))
+
+
+def test_short_cut_is_off_without_calibration():
+    frames, truth = body_stream(40)
+    outs = run(PelvisStage(context=StageContext(markerset=MS)), frames)
+    assert first_found(outs, truth) >= 9
+
+
+def test_a_lone_triangle_of_the_subjects_shape_is_not_taken():
+    # The exact calibrated triangle, rigid, but with no body around it: the template fails.
+    tri = MS.tpose_array[list(ROLES)]
+    rng = np.random.default_rng(1)
+    noise = rng.normal(scale=700.0, size=(15, 3)) + np.array([0, 0, 2000.0])
+    frames = []
+    for t in range(30):
+        p = np.concatenate([tri + np.array([3.0 * t, 0, 2000.0]), noise])
+        frames.append(Frame(number=t, timestamp_us=t * 10_000, positions=p, ids=np.arange(len(p))))
+    ctx = StageContext(markerset=MS, calibration=tpose_calibration())
+    outs = run(PelvisStage(context=ctx), frames)
+    assert all(o.meta["pelvis"]["state"] == "searching" for o in outs)
+
+
+@pytest.mark.parametrize(
+    "name", ["qualisys_gait_cgm2_1_swimmer21.c3d", "qualisys_isb_200hz_swimmer21.c3d"]
+)
+def test_real_take_found_sooner_and_no_false_triangles(shared_c3d, name):
+    rec = read_c3d(shared_c3d(name))
+    cal = rec.slice_frames(0, rec.n_frames // 3)
+    sc = scenarios.from_labelled(rec, MS, seed=3, calibration=cal, mean_tracklet_s=1.5)
+    ctx = StageContext(markerset=MS, rate=rec.rate, calibration=cal)
+    got = {}
+    for key, params in (("fast", {}), ("slow", {"fast_common_s": 0})):
+        stage = PelvisStage(PelvisStage.Params(**params), context=ctx)
+        got[key] = scoring.score(
+            run(stage, sc.frames), sc.point_truth, sc.pelvis_true, ROLES, stage.ref, sc.rate
+        )
+    fast, slow = got["fast"], got["slow"]
+    assert fast.frames_false == 0
+    assert fast.labels_right_rate >= 0.995
+    assert fast.cases_found == fast.cases
+    assert np.median(fast.delays) < np.median(slow.delays)
+    assert max(fast.delays) <= max(4, round(0.02 * rec.rate) + 1)
