@@ -186,8 +186,14 @@ def body_frame(spine: np.ndarray, lwaist: np.ndarray, rwaist: np.ndarray) -> np.
     if nx < 1e-6:
         return np.full((4, 4), np.nan)
     x = x / nx
-    z = np.cross(x, y)
-    r = np.stack([x, y, z])  # rows: body axes in world coordinates
+    r = np.empty((3, 3))  # rows: body axes in world coordinates
+    r[0] = x
+    r[1] = y
+    # z = x cross y, written out: np.cross's argument handling costs more than the product
+    # on one 3-vector (same products and differences, so the same bits)
+    r[2, 0] = x[1] * y[2] - x[2] * y[1]
+    r[2, 1] = x[2] * y[0] - x[0] * y[2]
+    r[2, 2] = x[0] * y[1] - x[1] * y[0]
     t = np.eye(4)
     t[:3, :3] = r
     t[:3, 3] = -r @ mid

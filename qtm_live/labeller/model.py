@@ -74,6 +74,15 @@ def _sigmoid(z: np.ndarray) -> np.ndarray:
     return 0.5 * (np.tanh(0.5 * z) + 1.0)
 
 
+def _sigmoid_inplace(z: np.ndarray) -> None:
+    """`_sigmoid` written into `z` itself: the same operations in the same order (so the
+    same bits), without the three temporaries."""
+    z *= 0.5
+    np.tanh(z, out=z)
+    z += 1.0
+    z *= 0.5
+
+
 class IncrementalLSTM:
     """Per-track LSTM states, stepped once per frame for all present tracks together.
 
@@ -148,9 +157,12 @@ class IncrementalLSTM:
             g += b
             # gates in place (elementwise, the same arithmetic as one call per gate): i and f
             # are adjacent columns, so one sigmoid covers both
-            i_f = _sigmoid(g[:, : 2 * hid])
-            gg = np.tanh(g[:, 2 * hid : 3 * hid])
-            o = _sigmoid(g[:, 3 * hid :])
+            i_f = g[:, : 2 * hid]
+            gg = g[:, 2 * hid : 3 * hid]
+            o = g[:, 3 * hid :]
+            _sigmoid_inplace(i_f)
+            np.tanh(gg, out=gg)
+            _sigmoid_inplace(o)
             cl = c1[layer]
             np.multiply(i_f[:, hid:], c0[layer], out=cl)
             cl += i_f[:, :hid] * gg

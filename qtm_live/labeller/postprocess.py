@@ -27,6 +27,31 @@ def _violates(d: float, mean: float, sd: float, k_sd: float, floor_mm: float) ->
     return abs(d - mean) > k_sd * (sd if np.isfinite(sd) else 0.0) + floor_mm
 
 
+def _violation_table(mean: np.ndarray, sd: np.ndarray, k_sd: float, floor_mm: float):
+    """`_violates` for every marker pair at once, as nested lists of Python floats (mean, limit)
+    so the per-pair test in the loops is plain float arithmetic, not numpy scalar calls.
+
+    The same float64 operations as `_violates` (so the same decisions): the limit is
+    k_sd * sd + floor with a non-finite sd counting as 0, and inf where the mean is not finite
+    (no pair violates it). Only for float64 statistics (what checkpoints give); anything else
+    returns None and the callers use `_violates` itself.
+    """
+    mean = np.asarray(mean)
+    sd = np.asarray(sd)
+    if mean.dtype != np.float64 or sd.dtype != np.float64 or mean.ndim != 2 or mean.shape != sd.shape:
+        return None
+    lim = k_sd * np.where(np.isfinite(sd), sd, 0.0) + floor_mm
+    lim[~np.isfinite(mean)] = np.inf
+    return mean.tolist(), lim.tolist()
+
+
+def _pair_violates(table, d: float, a: int, b: int, mean, sd, k_sd: float, floor_mm: float) -> bool:
+    if table is None:
+        return _violates(d, mean[a, b], sd[a, b], k_sd, floor_mm)
+    mean_l, lim_l = table
+    return abs(d - mean_l[a][b]) > lim_l[a][b]
+
+
 def rigid_check(
     pos: np.ndarray,
     labels: np.ndarray,
@@ -41,6 +66,7 @@ def rigid_check(
     """A copy of `labels` with the labels that break their segment's geometry removed."""
     labels = labels.copy()
     where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
+    table = _violation_table(mean, sd, k_sd, floor_mm)
     for members in segments:
         if len(members) < 2:
             continue
@@ -50,7 +76,7 @@ def rigid_check(
             for ai, a in enumerate(present):
                 for b in present[ai + 1 :]:
                     d = float(np.linalg.norm(pos[where[a]] - pos[where[b]]))
-                    if _violates(d, mean[a, b], sd[a, b], k_sd, floor_mm):
+                    if _pair_violates(table, d, a, b, mean, sd, k_sd, floor_mm):
                         viol[a] += 1
                         viol[b] += 1
             worst = max(viol.values())
@@ -85,6 +111,7 @@ def procrustes_fill(
     labels = labels.copy()
     filled: list[tuple[int, int]] = []
     free = candidates & (labels < 0)
+    table = _violation_table(mean, sd, k_sd, floor_mm)
     for members in segments:
         if len(members) < 3:
             continue
@@ -98,7 +125,10 @@ def procrustes_fill(
             best, best_res = -1, tol_mm
             for c in np.flatnonzero(free):
                 p = pos[c].astype(np.float64)
-                if any(_violates(float(np.linalg.norm(p - pos[where[a]])), mean[m, a], sd[m, a], k_sd, floor_mm) for a in have):
+                if any(
+                    _pair_violates(table, float(np.linalg.norm(p - pos[where[a]])), m, a, mean, sd, k_sd, floor_mm)
+                    for a in have
+                ):
                     continue
                 ref = reference[have + [m]]
                 obs = np.vstack([hp, p[None]])
