@@ -50,10 +50,17 @@ def test_calibrated_subject_is_found_within_a_few_frames():
         assert all(g is None or g == r for g, r in zip(got, ROLES))
 
 
-def test_short_cut_is_off_without_calibration():
+def test_weaker_short_cut_without_calibration():
+    # Subject size unknown: 0.05 s together, a close template fit and the majority axis.
     frames, truth = body_stream(40)
-    outs = run(PelvisStage(context=StageContext(markerset=MS)), frames)
-    assert first_found(outs, truth) >= 9
+    ctx = StageContext(markerset=MS)
+    fast = run(PelvisStage(context=ctx), frames)
+    slow = run(PelvisStage(PelvisStage.Params(fast_uncal_common_s=0), context=ctx), frames)
+    assert first_found(fast, truth) <= 5
+    assert first_found(slow, truth) >= 9
+    for o, tr in zip(fast, truth):
+        got = roles_of(o, tr)
+        assert all(g is None or g == r for g, r in zip(got, ROLES))
 
 
 def test_a_lone_triangle_of_the_subjects_shape_is_not_taken():
@@ -65,9 +72,10 @@ def test_a_lone_triangle_of_the_subjects_shape_is_not_taken():
     for t in range(30):
         p = np.concatenate([tri + np.array([3.0 * t, 0, 2000.0]), noise])
         frames.append(Frame(number=t, timestamp_us=t * 10_000, positions=p, ids=np.arange(len(p))))
-    ctx = StageContext(markerset=MS, calibration=tpose_calibration())
-    outs = run(PelvisStage(context=ctx), frames)
-    assert all(o.meta["pelvis"]["state"] == "searching" for o in outs)
+    for cal in (tpose_calibration(), None):
+        ctx = StageContext(markerset=MS, calibration=cal)
+        outs = run(PelvisStage(context=ctx), frames)
+        assert all(o.meta["pelvis"]["state"] == "searching" for o in outs)
 
 
 @pytest.mark.parametrize(

@@ -85,6 +85,11 @@ class PelvisParams(StageParams):
     fast_side_mm: float = Field(6.0, gt=0)
     fast_angle_deg: float = Field(3.0, gt=0)
     fast_template_mm: float = Field(70.0, gt=0)
+    # Without a calibration (subject size unknown) the short cut is weaker: fast_uncal_common_s
+    # together, the marker set's angles within fast_angle_deg and its size-scaled lengths within
+    # fast_uncal_side_mm, the majority axis, and the template within template_strong_mm.
+    fast_uncal_common_s: float = Field(0.05, ge=0)
+    fast_uncal_side_mm: float = Field(12.0, gt=0)
     set_labels: bool = True
 
 
@@ -120,11 +125,16 @@ class PelvisStage(Stage):
         self.tol = base.scaled(self.ref)
         window = max(3, round(p.window_s * rate))
         # The short cut needs the subject's own pelvis: off without a calibration trial.
-        fast_frames = (
-            max(2, round(p.fast_common_s * rate))
-            if p.fast_common_s > 0 and self.context.calibration is not None
-            else 0
-        )
+        calibrated = self.context.calibration is not None
+        fast_s = p.fast_common_s if calibrated else p.fast_uncal_common_s
+        fast_frames = max(2, round(fast_s * rate)) if fast_s > 0 else 0
+        if calibrated:
+            fast_side = max(p.fast_side_mm * self.ref.scale, 2.5 * self.ref.distance_sd)
+            fast_angle = max(p.fast_angle_deg, 2.5 * self.ref.angle_sd)
+            fast_template = p.fast_template_mm
+        else:
+            fast_side, fast_angle = p.fast_uncal_side_mm, p.fast_angle_deg
+            fast_template = p.template_strong_mm
         cfg = TrackerConfig(
             window_frames=window,
             min_common_frames=min(window, max(3, round(p.min_common_s * rate))),
@@ -147,9 +157,9 @@ class PelvisStage(Stage):
             else tuple(p.subject_size_range),
             decoy_margin_mm=p.decoy_margin_mm,
             fast_min_common=fast_frames,
-            fast_side_mm=max(p.fast_side_mm * self.ref.scale, 2.5 * self.ref.distance_sd),
-            fast_angle_deg=max(p.fast_angle_deg, 2.5 * self.ref.angle_sd),
-            fast_template_mm=p.fast_template_mm,
+            fast_side_mm=fast_side,
+            fast_angle_deg=fast_angle,
+            fast_template_mm=fast_template,
             majority_axis_max_points=self.context.markerset.n_markers
             + p.majority_axis_extra_points,
         )
