@@ -27,7 +27,7 @@ def _violates(d: float, mean: float, sd: float, k_sd: float, floor_mm: float) ->
     return abs(d - mean) > k_sd * (sd if np.isfinite(sd) else 0.0) + floor_mm
 
 
-def _violation_table(mean: np.ndarray, sd: np.ndarray, k_sd: float, floor_mm: float):
+def violation_table(mean: np.ndarray, sd: np.ndarray, k_sd: float, floor_mm: float):
     """`_violates` for every marker pair at once, as nested lists of Python floats (mean, limit)
     so the per-pair test in the loops is plain float arithmetic, not numpy scalar calls.
 
@@ -62,11 +62,16 @@ def rigid_check(
     *,
     k_sd: float = 3.0,
     floor_mm: float = 10.0,
+    table=None,
 ) -> np.ndarray:
-    """A copy of `labels` with the labels that break their segment's geometry removed."""
+    """A copy of `labels` with the labels that break their segment's geometry removed.
+
+    `table`: `violation_table(mean, sd, k_sd, floor_mm)` when the caller keeps one (it is the
+    same every frame); built here otherwise."""
     labels = labels.copy()
     where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
-    table = _violation_table(mean, sd, k_sd, floor_mm)
+    if table is None:
+        table = violation_table(mean, sd, k_sd, floor_mm)
     for members in segments:
         if len(members) < 2:
             continue
@@ -102,6 +107,7 @@ def procrustes_fill(
     tol_mm: float = 25.0,
     k_sd: float = 3.0,
     floor_mm: float = 10.0,
+    table=None,
 ) -> tuple[np.ndarray, list[tuple[int, int]]]:
     """Fill missing labels of >= 3-marker segments; returns new labels and (point, label) filled.
 
@@ -111,7 +117,8 @@ def procrustes_fill(
     labels = labels.copy()
     filled: list[tuple[int, int]] = []
     free = candidates & (labels < 0)
-    table = _violation_table(mean, sd, k_sd, floor_mm)
+    if table is None:
+        table = violation_table(mean, sd, k_sd, floor_mm)
     for members in segments:
         if len(members) < 3:
             continue

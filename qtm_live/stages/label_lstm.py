@@ -39,7 +39,7 @@ from qtm_live.labeller.features import (
     frame_features,
 )
 from qtm_live.labeller.model import IncrementalLSTM
-from qtm_live.labeller.postprocess import procrustes_fill, rigid_check
+from qtm_live.labeller.postprocess import procrustes_fill, rigid_check, violation_table
 from qtm_live.labeller.slots import Slots
 from qtm_live.session import Revision
 from qtm_live.stages.base import Stage, StageParams, register_stage
@@ -108,6 +108,8 @@ class LabelLstm(Stage):
             self._reference = np.asarray(ckpt.tpose, dtype=np.float64)
             self._mean, self._sd = ckpt.seg_mean(), ckpt.seg_sd()
         self._ckpt = ckpt
+        # the rigid-check limits per marker pair, built once (the same every frame)
+        self._table = violation_table(self._mean, self._sd, p.rigid_k_sd, p.rigid_floor_mm)
         idx = ms.index
         self._pelvis_labels = [idx["SPINE"], idx["LWAIST"], idx["RWAIST"]]
 
@@ -214,7 +216,8 @@ class LabelLstm(Stage):
         conf[uidx] = conf_u
         if p.rigid_check:
             labels = rigid_check(
-                frame.positions, labels, conf, self._segments, self._mean, self._sd, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm
+                frame.positions, labels, conf, self._segments, self._mean, self._sd, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm,
+                table=self._table,
             )
             conf[labels < 0] = 0.0
         not_marker = np.zeros(frame.n, dtype=bool)
@@ -223,7 +226,7 @@ class LabelLstm(Stage):
             cand = usable.copy()
             labels, filled = procrustes_fill(
                 frame.positions, labels, cand, self._segments, self._reference, self._mean, self._sd,
-                tol_mm=p.procrustes_tol_mm, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm,
+                tol_mm=p.procrustes_tol_mm, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm, table=self._table,
             )
             for i, m in filled:
                 conf[i] = 0.5
