@@ -62,13 +62,20 @@ class Client:
 
     def __init__(self, url: str, keep_first: int = 0):
         self.url = url
-        self.log: list[tuple[float, int, int, int]] = []  # (t, session, frame, n labelled)
+        # (t, session, frame, n labelled) per frame, in a compact array: the bench must not
+        # grow by itself, or the labeller's memory slope would be the bench's
+        self._log = np.zeros((1 << 16, 4), np.float64)
+        self.n = 0
         self.session = 0
         self.sessions = 0
         self.first_loop: dict[int, frozenset] = {}
         self.keep_first = keep_first
         self.stats: dict = {}
         self.task: asyncio.Task | None = None
+
+    @property
+    def log(self) -> np.ndarray:
+        return self._log[: self.n]
 
     async def run(self):
         import websockets
@@ -83,7 +90,10 @@ class Client:
                         if kind == "frame":
                             markers = msg["markers"]
                             labelled = [(k, v["id"]) for k, v in markers.items() if v and v["status"] == "measured"]
-                            self.log.append((t, self.session, msg["frame"], len(labelled)))
+                            if self.n == len(self._log):
+                                self._log = np.concatenate([self._log, np.zeros_like(self._log)])
+                            self._log[self.n] = (t, self.session, msg["frame"], len(labelled))
+                            self.n += 1
                             if self.sessions == 1 and len(self.first_loop) < self.keep_first:
                                 self.first_loop.setdefault(msg["frame"], frozenset(labelled))
                         elif kind == "session":
@@ -156,8 +166,11 @@ async def main_async(a) -> dict:
 
     rng = random.Random(a.seed)
     total = a.frames
-    kill_at = sorted(rng.sample(range(int(total * 0.3), int(total * 0.9)), 2))
-    stall_at, abort_at = int(total * 0.15), int(total * 0.2)
+    def mid_loop(frame: int) -> int:  # a fault on the loop boundary would time the take's restart
+        return (frame // loop_len) * loop_len + loop_len // 2
+
+    kill_at = sorted(mid_loop(f) for f in rng.sample(range(int(total * 0.3), int(total * 0.9)), 2))
+    stall_at, abort_at = mid_loop(int(total * 0.15)), mid_loop(int(total * 0.2)) + loop_len // 4
     faults: list[dict] = []
     rss: list[tuple[float, float, int]] = []
     t_start = time.monotonic()
@@ -205,8 +218,8 @@ async def main_async(a) -> dict:
 
     # -- recovery per fault: from its time, the first healthy frame with >= 80 % of the usual labels
     log = healthy[0].log
-    times = np.array([e[0] for e in log])
-    counts = np.array([e[3] for e in log])
+    times = log[:, 0]
+    counts = log[:, 3]
     usual = float(np.median(counts)) if counts.size else 0.0
     good = counts >= 0.8 * usual
     for f in faults:
@@ -216,7 +229,7 @@ async def main_async(a) -> dict:
         f["t"] = round(f["t"] - t_start, 1)
         f.pop("killed_t", None)
     # ghost burst and empty frame recur every loop: measure them in the first loop
-    first = [e for e in log if e[1] == log[0][1]] if log else []
+    first = [tuple(e) for e in log if e[1] == log[0][1]] if len(log) else []
     for idx, name in ((GHOST_FRAME, "burst of 500 ghost points in one frame"), (EMPTY_FRAME, "frame with 0 points")):
         fr = [e for e in first if e[2] - first[0][2] >= idx] if first else []
         rec_s = None
@@ -271,7 +284,7 @@ async def main_async(a) -> dict:
         "counted_drops": drops,
         "unaccounted_after_source": received - accounted,
         "lost_in_transit_at_kills": sent["n"] - received,
-        "healthy_clients_frames": [len(c.log) for c in healthy],
+        "healthy_clients_frames": [c.n for c in healthy],
         "healthy_clients_sessions": [c.sessions for c in healthy],
         "healthy_client_own_drops": healthy[0].stats.get("client_dropped"),
         "clients_left_in_hub_at_end": hub_clients,
