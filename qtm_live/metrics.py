@@ -48,18 +48,12 @@ def _ratio(num: float, den: float) -> float:
     return float(num) / float(den) if den else math.nan
 
 
-@dataclass(frozen=True)
-class LabelScores:
-    """One-vs-rest figures for one label (see the module docstring)."""
+class _FromCounts:
+    """Precision, recall and F1 from the tp/fp/fn counts of a dataclass."""
 
-    name: str
-    n_true: int  # points whose truth is this label
-    n_predicted: int  # points given this label
     tp: int
     fp: int
-    fn: int  # = missed + wrong
-    missed: int  # truth is this label, left unlabelled
-    wrong: int  # truth is this label, given another label
+    fn: int
 
     @property
     def precision(self) -> float:
@@ -75,7 +69,22 @@ class LabelScores:
 
 
 @dataclass(frozen=True)
-class Scores:
+class LabelScores(_FromCounts):
+    """One-vs-rest figures for one label (see the module docstring)."""
+
+    name: str
+    n_true: int  # points whose truth is this label
+    n_predicted: int  # points given this label
+    tp: int
+    fp: int
+    fn: int  # = missed + wrong
+    missed: int  # truth is this label, left unlabelled
+    wrong: int  # truth is this label, given another label
+
+
+
+@dataclass(frozen=True)
+class Scores(_FromCounts):
     """All figures of one scoring run; `as_dict()` for JSON, `table()` for people."""
 
     n_points: int
@@ -100,17 +109,6 @@ class Scores:
     def accuracy(self) -> float:
         return _ratio(self.tp + self.tn, self.n_points)
 
-    @property
-    def precision(self) -> float:
-        return _ratio(self.tp, self.tp + self.fp)
-
-    @property
-    def recall(self) -> float:
-        return _ratio(self.tp, self.tp + self.fn)
-
-    @property
-    def f1(self) -> float:
-        return _ratio(2 * self.tp, 2 * self.tp + self.fp + self.fn)
 
     @property
     def label_changes_per_1000(self) -> float:
