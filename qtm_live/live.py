@@ -59,7 +59,7 @@ class LiveApp:
         self.source: QtmSource | None = None
         self.runtime: Runtime | None = None
         self.sinks: list[Sink] = []
-        self._closers: list = []
+        self._tasks: list[asyncio.Task] = []
 
     async def start(self) -> None:
         o = self.options
@@ -118,6 +118,7 @@ class LiveApp:
         rt_task = asyncio.create_task(
             self.runtime.run(self.source.queue, stop_on_take_end=self.options.exit_at_end), name="runtime"
         )
+        self._tasks = [src_task, rt_task]
         waiters = [rt_task]
         if self.options.duration is not None:
             waiters.append(asyncio.create_task(asyncio.sleep(self.options.duration), name="duration"))
@@ -133,6 +134,13 @@ class LiveApp:
         return reason
 
     async def close(self) -> None:
+        # Stop consuming before the servers go: if run() was interrupted, the source would
+        # otherwise see the replay close and start reconnecting during shutdown.
+        if self.source is not None:
+            await self.source.stop()
+        for t in self._tasks:
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
         for sink in self.sinks:
             try:
                 await sink.aclose()
