@@ -7,8 +7,12 @@ Guards against the client pitfalls of ../shared/spec/QTM-RT.md:
   qtm-rt into an endless loop) and drops the connection instead;
 - any command that times out ruins qtm-rt's request pairing: the connection is reopened;
 - after `streamframes stop` we drain ~150 ms before another command.
-It reconnects with capped exponential backoff with jitter when QTM goes away, restarts or
-goes silent, and reports its state. Every frame that arrives is either delivered or counted.
+It reconnects when QTM goes away, restarts or goes silent, and reports its state. Every
+frame that arrives is either delivered or counted. Reconnect timing: right after a connection
+that streamed is lost, QTM is most likely restarting (or a take is being reloaded), so it is
+retried at once and then every `fast_retry_interval` for `fast_retry_window` seconds; after
+that, and for connections that never streamed, with capped exponential backoff and jitter.
+A connection that streamed resets the backoff.
 """
 
 from __future__ import annotations
@@ -45,6 +49,12 @@ class SourceParams(BaseModel):
     backoff_initial: float = Field(default=0.2, gt=0)
     backoff_max: float = Field(default=5.0, gt=0)
     backoff_jitter: float = Field(default=0.25, ge=0, le=1)
+    # After losing a connection that streamed: retry at once, then at this interval (jittered)
+    # for this long before falling back to the exponential backoff. A refused connect on a
+    # LAN costs a round trip, so this is cheap, and it bounds the reconnect delay after a
+    # quick QTM/replay restart by one interval instead of the backoff's growing steps.
+    fast_retry_interval: float = Field(default=0.1, gt=0)
+    fast_retry_window: float = Field(default=5.0, ge=0)
     queue_size: int = Field(default=256, ge=1)
     drain_after_stop: float = Field(default=0.15, ge=0)
     max_attempts: int | None = None  # None: retry forever
@@ -127,6 +137,9 @@ class QtmSource:
         self._take_running = True
         self._conn = None
         self._paused = False
+        self._streamed = False  # the current connection delivered at least one frame
+        self._streamed_lost_at: float | None = None  # monotonic time a streaming connection ended
+        self._fast_attempts = 0  # attempts made inside the fast-retry window
 
     # -- callbacks from qtm-rt: tiny, never raise ---------------------------------------
     def _on_packet(self, packet) -> None:
@@ -134,6 +147,7 @@ class QtmSource:
             now = time.perf_counter_ns()
             self._last_packet_ns = now
             self.frames_received += 1
+            self._streamed = True
             self._take_running = True
             self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component))
             if self.params.lossless and len(self.queue) >= self.queue.maxsize // 2:
@@ -202,9 +216,9 @@ class QtmSource:
         attempt = 0
         try:
             while not self._stop.is_set():
+                self._streamed = False
                 try:
                     await self._one_connection()
-                    attempt = 0  # a connection that streamed resets the backoff
                 except asyncio.CancelledError:
                     raise
                 except Exception as exc:  # noqa: BLE001 - every failure leads to a reconnect
@@ -213,6 +227,11 @@ class QtmSource:
                     log.warning("%s: %s", self.name, self.last_error)
                 finally:
                     await self._close_connection()
+                if self._streamed:
+                    # a connection that streamed resets the backoff (it ends by raising, so
+                    # this cannot hang on a normal return) and opens the fast-retry window
+                    attempt = self._fast_attempts = 0
+                    self._streamed_lost_at = time.monotonic()
                 if self._stop.is_set():
                     break
                 attempt += 1
@@ -220,7 +239,7 @@ class QtmSource:
                     self.state = "failed"
                     self.queue.put_nowait(SourceFinished(f"gave up after {attempt - 1} attempts: {self.last_error}"), droppable=False)
                     return
-                delay = self.backoff_delay(attempt)
+                delay = self.retry_delay(attempt)
                 self.state = "reconnecting"
                 self.reconnects += 1
                 log.info("%s: reconnecting in %.2f s (attempt %d)", self.name, delay, attempt)
@@ -232,6 +251,19 @@ class QtmSource:
             if self.state != "failed":
                 self.state = "stopped"
                 self.queue.put_nowait(SourceFinished("stopped"), droppable=False)
+
+    def retry_delay(self, attempt: int, now: float | None = None) -> float:
+        """Seconds before reconnect attempt `attempt` (1 = first after a failure)."""
+        p = self.params
+        lost = self._streamed_lost_at
+        now = time.monotonic() if now is None else now
+        if lost is not None and now - lost < p.fast_retry_window:
+            self._fast_attempts = attempt
+            if attempt == 1:
+                return 0.0  # the stream just ended: try again at once
+            return p.fast_retry_interval * (1 + p.backoff_jitter * (2 * random.random() - 1))
+        # past the window the backoff starts from its first step, not from the attempts spent
+        return self.backoff_delay(attempt - self._fast_attempts)
 
     def backoff_delay(self, attempt: int) -> float:
         p = self.params

@@ -174,3 +174,51 @@ def test_drop_oldest_queue_keeps_newest_and_counts():
     q.put_nowait("ctl", droppable=False)
     assert [q.get_nowait() for _ in range(4)] == [2, 3, 4, "ctl"]
     assert q.dropped == 2 and q.accepted == 5
+
+
+async def test_every_restart_resumes_fast_backoff_reset_by_a_streamed_connection():
+    """Three kill/restart cycles with the server down 0.6 s each: every one resumes within a
+    fast-retry interval of the restart. Before the fix the attempt counter never reset after
+    a streamed connection, so each restart waited for an ever longer backoff step."""
+    fake = await FakeQtm(rate=200.0).start()
+    port = fake.port
+    source, sink, runtime = _setup(port, backoff_initial=0.2, backoff_max=5.0, fast_retry_interval=0.1)
+    src_task = asyncio.create_task(source.run())
+    rt_task = asyncio.create_task(runtime.run(source.queue))
+    resumed = []
+    try:
+        for _ in range(3):
+            while len(sink.frames) < 20 + (len(resumed) * 20):
+                await asyncio.sleep(0.01)
+            await fake.close()
+            await asyncio.sleep(0.6)
+            fake = await FakeQtm(rate=200.0, port=port).start()
+            restarted_at = time.monotonic()
+            n_before = len(sink.frames)
+            while len(sink.frames) <= n_before:
+                assert time.monotonic() - restarted_at < 8, "did not resume after restart"
+                await asyncio.sleep(0.005)
+            resumed.append(time.monotonic() - restarted_at)
+            n_target = len(sink.frames)
+            while len(sink.frames) < n_target + 20:
+                await asyncio.sleep(0.01)
+    finally:
+        await source.stop()
+        await asyncio.wait_for(src_task, 3)
+        await asyncio.wait_for(rt_task, 3)
+        await fake.close()
+    # one fast-retry interval (0.1 s + 25 % jitter) + connect and handshake on a loaded machine;
+    # the old backoff would have reached 0.8 s, 6.4 s, 5 s (capped) at these restarts
+    assert max(resumed) < 0.125 + 0.35, resumed
+
+
+def test_retry_delay_fast_after_streaming_then_backoff_from_its_first_step():
+    s = QtmSource(SourceParams(backoff_initial=0.2, backoff_max=5.0, backoff_jitter=0.25,
+                               fast_retry_interval=0.1, fast_retry_window=5.0))
+    assert 0.15 <= s.retry_delay(1, now=0.0) <= 0.25  # never streamed: the usual backoff
+    s._streamed_lost_at = 100.0
+    assert s.retry_delay(1, now=100.0) == 0.0  # a stream just ended: at once
+    assert all(0.075 <= s.retry_delay(a, now=100.0 + a * 0.1) <= 0.125 for a in range(2, 40))
+    # past the window the backoff starts over at its first step, not at attempt 40's cap
+    assert 0.15 <= s.retry_delay(40, now=106.0) <= 0.25
+    assert 0.3 <= s.retry_delay(41, now=106.5) <= 0.5
