@@ -67,6 +67,32 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _point_count(name: str, value: Any) -> int:
+    a = np.asarray(value)
+    if name == "positions" and a.ndim == 1 and a.size % 3 == 0:
+        return a.size // 3
+    return a.shape[0] if a.ndim else 0
+
+
+def _checked(name: str, value: Any, n: int) -> np.ndarray:
+    """`value` as the read-only array of field `name` for n points, or ValueError."""
+    dtype, tail = _PER_POINT[name]
+    if type(value) is np.ndarray and value.dtype == dtype and not value.flags.writeable:
+        # Fast path (most fields on every evolve()): already a read-only array of the right
+        # dtype, e.g. carried over from the frame this one evolved from; only the shape is checked.
+        if value.shape != (n, *tail):
+            raise ValueError(f"Frame.{name} has shape {value.shape}, expected {(n, *tail)}")
+        return value
+    value = np.asarray(value, dtype=dtype)
+    if name == "positions" and value.ndim == 1 and value.size % 3 == 0:
+        # A flat x, y, z, x, y, z, ... sequence. Nothing else is reshaped: (6, 2)
+        # reshaped to (4, 3) would silently invent points.
+        value = value.reshape(-1, 3)
+    if value.shape != (n, *tail):
+        raise ValueError(f"Frame.{name} has shape {value.shape}, expected {(n, *tail)}")
+    return _frozen(value)
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class Frame:
     number: int
@@ -89,37 +115,16 @@ class Frame:
         n = None
         for name, (dtype, tail) in _PER_POINT.items():
             value = getattr(self, name)
-            if (
-                type(value) is np.ndarray
-                and value.dtype == dtype
-                and not value.flags.writeable
-                and value.ndim == len(tail) + 1
-            ):
-                # Fast path (most fields on every evolve()): already a read-only array of the
-                # right dtype, e.g. carried over from the frame this one evolved from. It is
-                # kept as is, as _frozen would; only its shape needs checking.
-                if n is None:
-                    n = value.shape[0]
-                if value.shape != (n, *tail):
-                    raise ValueError(f"Frame.{name} has shape {value.shape}, expected {(n, *tail)}")
-                continue
             if value is None:
                 if name in ("positions", "ids"):
                     raise ValueError(f"Frame.{name} is required")
-                count = n if n is not None else 0
                 fill = _DEFAULTS.get(name, 0.0)
-                value = np.full((count, *tail), fill, dtype=dtype)
-            else:
-                value = np.asarray(value, dtype=dtype)
-                if name == "positions" and value.ndim == 1 and value.size % 3 == 0:
-                    # A flat x, y, z, x, y, z, ... sequence. Nothing else is reshaped: (6, 2)
-                    # reshaped to (4, 3) would silently invent points.
-                    value = value.reshape(-1, 3)
+                value = np.full((n if n is not None else 0, *tail), fill, dtype=dtype)
             if n is None:
-                n = value.shape[0]
-            if value.shape != (n, *tail):
-                raise ValueError(f"Frame.{name} has shape {value.shape}, expected {(n, *tail)}")
-            object.__setattr__(self, name, _frozen(value))
+                n = _point_count(name, value)
+            checked = _checked(name, value, n)
+            if checked is not value:
+                object.__setattr__(self, name, checked)
         if not isinstance(self.meta, MappingProxyType):
             object.__setattr__(self, "meta", MappingProxyType(dict(self.meta)))
 
@@ -131,13 +136,36 @@ class Frame:
         return len(self)
 
     def evolve(self, **changes: Any) -> Frame:
-        """A new frame with some fields replaced; `meta_update` merges into meta."""
+        """A new frame with some fields replaced; `meta_update` merges into meta.
+
+        Every stage calls this once or more per frame, so it copies the slots and checks only
+        the fields that changed (dataclasses.replace would re-run every check). A change of
+        `positions` or `ids` (a new point count) takes the full path."""
         meta_update = changes.pop("meta_update", None)
         if meta_update:
-            merged = dict(self.meta)
+            merged = dict(changes.pop("meta", self.meta))
             merged.update(meta_update)
             changes["meta"] = merged
-        return dataclasses.replace(self, **changes)
+        if "positions" in changes or "ids" in changes:
+            return dataclasses.replace(self, **changes)
+        new = object.__new__(Frame)
+        setattr_ = object.__setattr__
+        for name in _FIELDS:
+            setattr_(new, name, getattr(self, name))
+        n = self.positions.shape[0]
+        for name, value in changes.items():
+            if name in _PER_POINT:
+                if value is None:
+                    dtype, tail = _PER_POINT[name]
+                    value = np.full((n, *tail), _DEFAULTS.get(name, 0.0), dtype=dtype)
+                value = _checked(name, value, n)
+            elif name == "meta":
+                if not isinstance(value, MappingProxyType):
+                    value = MappingProxyType(dict(value))
+            elif name not in _FIELDS:
+                raise TypeError(f"Frame has no field {name!r}")
+            setattr_(new, name, value)
+        return new
 
     def select(self, mask: np.ndarray) -> Frame:
         """Keep only the points where `mask` is true (per-point arrays filtered together)."""
@@ -152,3 +180,6 @@ class Frame:
     @classmethod
     def empty(cls, number: int = 0, timestamp_us: int = 0) -> Frame:
         return cls(number=number, timestamp_us=timestamp_us, positions=np.zeros((0, 3)), ids=np.zeros(0))
+
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(Frame))

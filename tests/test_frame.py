@@ -109,3 +109,23 @@ def test_flags_combine():
     f = make(flags=np.array([Flag.STATIC | Flag.OVERLAP, 0, Flag.NOT_A_MARKER, 0]))
     assert f.flags[0] & Flag.OVERLAP and not f.flags[0] & Flag.INVALID
     assert f.usable.sum() == 2
+
+
+def test_evolve_checks_only_what_changed_but_checks_it():
+    f = Frame(7, 70, np.zeros((3, 3)), np.arange(3), meta={"a": 1})
+    with pytest.raises(ValueError, match="flags"):
+        f.evolve(flags=np.zeros(4, np.uint16))
+    with pytest.raises(TypeError, match="colour"):
+        f.evolve(colour=1)
+    mine = np.array([1, 0, 2], np.int64)
+    g = f.evolve(labels=mine, number=8, meta_update={"b": 2})
+    mine[0] = 5  # the caller's array stays theirs: the frame holds a read-only copy
+    assert g.labels.tolist() == [1, 0, 2] and g.labels.dtype == np.int16
+    assert not g.labels.flags.writeable
+    assert g.number == 8 and dict(g.meta) == {"a": 1, "b": 2} and dict(f.meta) == {"a": 1}
+    assert g.positions is f.positions  # unchanged fields are shared, not copied
+    h = g.evolve(labels=None)  # None resets a per-point field to its default
+    assert h.labels.tolist() == [-1, -1, -1]
+    with pytest.raises(ValueError, match="residuals"):  # a new point count needs every per-point field
+        g.evolve(positions=np.ones((2, 3)), ids=np.arange(2))
+    assert len(g.select(np.array([True, False, True]))) == 2
