@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from qtm_live.stages.base import StageContext
 from qtm_live.stitching.associator import HungarianAssociator
@@ -159,3 +161,37 @@ def test_segment_predictor_uses_labelled_neighbours():
     pred, _ = sp.predict_one(loss, 10, np.array([8, 7, 3]), np.array([now[2], now[1], [9, 9, 9]]))
     assert np.linalg.norm(pred - now[0]) < 1e-6
     assert sp.predict_one(loss, 10, np.array([3]), np.array([[0.0, 0, 0]])) is None
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.integers(0, 40), max_size=12, unique=True), min_size=1, max_size=60))
+def test_trajectory_table_matches_a_dict_model(frames):
+    """Any order of ids (growing or not), with evictions in between: every row holds the
+    same first/last/count/history as a plain dict per id would."""
+    table = TrajectoryTable(history=3, evict_after=5, evict_every=2, capacity=2)
+    table.add_column("extra", np.float64, (), -1.0)
+    model: dict[int, dict] = {}
+    for number, ids in enumerate(frames):
+        for tid in [t for t, m in model.items() if m["last"] < number - 5]:
+            del model[tid]  # evicted at the latest by now (evict_every=2 may keep it longer)
+        ids_arr = np.array(ids, np.int64)
+        pos = np.array([[tid, number, 0.0] for tid in ids], np.float32).reshape(-1, 3)
+        rows = table.update(number, ids_arr, pos)
+        assert (table["ids"][rows] == ids_arr).all()
+        for tid in ids:
+            m = model.setdefault(tid, {"first": number, "count": 0, "hist": []})
+            m["last"] = number
+            m["count"] += 1
+            m["hist"] = [number] + m["hist"][:2]
+        for tid, row in zip(ids, rows.tolist()):
+            m = model[tid]
+            if table["first"][row] != m["first"]:  # kept past the model's eviction: a newer model entry
+                continue
+            assert table["count"][row] == m["count"] and table["last"][row] == number
+            assert table["hist_frame"][row, : len(m["hist"])].tolist() == m["hist"]
+            if m["count"] == 1:  # a new row (possibly a reused one) starts from the column's fill
+                assert table["extra"][row] == -1.0
+            assert (table["hist"][row, 0] == [tid, number, 0.0]).all()
+        assert (table.rows_of(ids_arr) == rows).all()
+        assert (table.rows_of(np.array([99])) == -1).all()
+        table["extra"][rows] = ids_arr  # a stage's own state, which eviction must not leak

@@ -24,8 +24,8 @@ class TrajectoryTable:
     `count` (frames present), `hist` (K, 3) last K positions (index 0 = newest) and
     `hist_frame` (K,) their frame numbers. Stages add their own columns with `add_column`.
     Storage grows by doubling and new ids take free rows at the end, so a frame with a new
-    id costs an argsort of the ids, not a copy of every column; `cols[name]` are views of the
-    used rows.
+    id costs a merge into the sorted index, not a copy of every column; `cols[name]` are views
+    of the used rows.
     """
 
     def __init__(self, history: int = 4, evict_after: int = 200, evict_every: int = 25, capacity: int = 64):
@@ -77,7 +77,10 @@ class TrajectoryTable:
         pos = np.minimum(np.searchsorted(known, ids), known.size - 1)
         return np.where(known[pos] == ids, self._order[pos], -1)
 
-    def _insert(self, new_ids: np.ndarray, frame_number: int) -> None:
+    def _insert(self, new_ids: np.ndarray, frame_number: int) -> np.ndarray:
+        """Append rows for `new_ids` (sorted, unique, unknown); returns their rows. Free rows
+        already hold each column's fill (set at growth or eviction), so only ids and first
+        are written, and the sorted index is merged, not re-sorted."""
         n_new = new_ids.size
         need = self._m + n_new
         if need > self._cap:
@@ -87,13 +90,20 @@ class TrajectoryTable:
                 grown[: self._m] = self._store[name][: self._m]
                 self._store[name] = grown
             self._cap = cap
-        for name, (_dtype, _tail, fill) in self._specs.items():
-            self._store[name][self._m : need] = fill
+        new_rows = np.arange(self._m, need)
         self._store["ids"][self._m : need] = new_ids
         self._store["first"][self._m : need] = frame_number
         self._m = need
         self._views()
-        self._reindex()
+        known = self._sorted_ids
+        if known.size == 0 or new_ids[0] > known[-1]:  # the usual case: ids only grow
+            self._sorted_ids = np.concatenate([known, new_ids])
+            self._order = np.concatenate([self._order, new_rows])
+        else:
+            at = np.searchsorted(known, new_ids)
+            self._sorted_ids = np.insert(known, at, new_ids)
+            self._order = np.insert(self._order, at, new_rows)
+        return new_rows
 
     def evict(self, frame_number: int) -> np.ndarray:
         """Drop rows not seen for `evict_after` frames; returns the evicted ids."""
@@ -101,9 +111,10 @@ class TrajectoryTable:
         gone = self.cols["ids"][~keep]
         if gone.size:
             k = int(keep.sum())
-            for name in self._specs:
+            for name, (_dtype, _tail, fill) in self._specs.items():
                 arr = self._store[name]
                 arr[:k] = arr[: self._m][keep]
+                arr[k : self._m] = fill  # freed rows hold the fill again, ready for _insert
             self._m = k
             self._views()
             self._reindex()
@@ -117,9 +128,10 @@ class TrajectoryTable:
             self._frames_since_evict = 0
             self.evict(frame_number)
         rows = self.rows_of(ids)
-        if (rows < 0).any():
-            self._insert(np.unique(ids[rows < 0]), frame_number)
-            rows = self.rows_of(ids)
+        unknown = rows < 0
+        if unknown.any():
+            new_ids, inverse = np.unique(ids[unknown], return_inverse=True)
+            rows[unknown] = self._insert(new_ids, frame_number)[inverse]
         c = self.cols
         hist, hf = c["hist"], c["hist_frame"]
         if self.history > 1:
