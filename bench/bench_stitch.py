@@ -224,14 +224,19 @@ def timing(seconds: float) -> dict:
     ctx = StageContext(rate=rate)
     stages = [build_stage(n, {}, ctx) for n in ALL]
     per = np.zeros((len(frames), len(stages)))
-    clock = time.perf_counter_ns
+    cpu = np.zeros(len(frames))  # this thread's CPU time for the whole chain: robust to a loaded machine
+    clock, tclock = time.perf_counter_ns, time.thread_time_ns
     for i, f in enumerate(frames):
+        c0 = tclock()
         for k, s in enumerate(stages):
             t0 = clock()
             f = s.step(f)
             per[i, k] = clock() - t0
+        cpu[i] = tclock() - c0
     per /= 1e6
-    warm = per[min(200, len(per) // 4):]
+    cpu /= 1e6
+    skip = min(200, len(per) // 4)
+    warm = per[skip:]
     total = warm.sum(1)
     n_points = np.mean([len(f) for f in frames])
     load = Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
@@ -245,6 +250,9 @@ def timing(seconds: float) -> dict:
     med, p99, mx = np.median(total), np.percentile(total, 99), total.max()
     print(f"  {'TOTAL':16s} median {med:.3f} ms  p99 {p99:.3f} ms  max {mx:.3f} ms   (targets: 0.5 / 2 ms)")
     out["total"] = {"median_ms": float(med), "p99_ms": float(p99), "max_ms": float(mx)}
+    cmed, cp99 = np.median(cpu[skip:]), np.percentile(cpu[skip:], 99)
+    print(f"  {'TOTAL thread CPU':16s} median {cmed:.3f} ms  p99 {cp99:.3f} ms   (CPU time of the chain: what load does not inflate)")
+    out["total_cpu"] = {"median_ms": float(cmed), "p99_ms": float(cp99)}
     return out
 
 

@@ -35,6 +35,15 @@ class CleanInvalid(Stage):
         pos = frame.positions
         if len(frame) == 0:
             return frame
+        # Fast path, almost every frame: the largest |coordinate| of each point is finite,
+        # non-zero and in range (NaN fails both comparisons), and no id repeats.
+        biggest = np.abs(pos).max(axis=1)
+        if ((biggest <= p.max_abs_mm) & (biggest > 0)).all():
+            if not p.flag_duplicate_ids:
+                return frame
+            ids = np.sort(frame.ids[frame.ids >= 0])
+            if not (ids[1:] == ids[:-1]).any():
+                return frame
         finite = np.isfinite(pos).all(axis=1)
         zero = finite & (pos == 0.0).all(axis=1)
         far = finite & (np.abs(pos) > p.max_abs_mm).any(axis=1)

@@ -26,6 +26,8 @@ from qtm_live.stages.base import Stage, StageParams, register_stage
 from qtm_live.stitching.history import TrajectoryTable, removed_meta
 
 _NAMES = ("velocity", "acceleration", "jerk")
+# First, second and third backward differences of samples newest-first (rows: v, a, j).
+_DIFFERENCES = np.array([[1.0, -1.0, 0.0, 0.0], [1.0, -2.0, 1.0, 0.0], [1.0, -3.0, 3.0, -1.0]])
 
 
 class CleanMotionParams(StageParams):
@@ -69,7 +71,7 @@ class CleanMotion(Stage):
         if self._last_number is not None and n_now <= self._last_number:
             self.reset()
         self._last_number = n_now
-        idx = np.flatnonzero(frame.usable & (frame.ids >= 0))
+        idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         if idx.size == 0:
             return frame
         t = self.table
@@ -78,9 +80,11 @@ class CleanMotion(Stage):
         s = self._stride
         h = t["hist"][rows][:, :: s].astype(np.float64)  # samples s frames apart, newest first
         # Velocity, acceleration, jerk as finite differences of the newest consecutive
-        # samples, all three in one array op; NaN rows where a sample is missing.
-        d = np.stack([h[:, 0] - h[:, 1], h[:, 0] - 2 * h[:, 1] + h[:, 2],
-                      h[:, 0] - 3 * h[:, 1] + 3 * h[:, 2] - h[:, 3]], axis=1)
+        # samples, all three in one matmul.
+        # Missing samples -> 0 so that a NaN 4th sample does not spoil the velocity (0 * NaN is
+        # NaN in a matmul); which derivatives are valid is decided by `have` below.
+        np.copyto(h, 0.0, where=np.isnan(h))
+        d = _DIFFERENCES @ h
         inst = np.sqrt((d * d).sum(-1)) * self._scales
         have = consec[:, None] >= self._need
         inst[~have] = 0.0

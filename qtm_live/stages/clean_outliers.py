@@ -62,7 +62,7 @@ class CleanOutliers(Stage):
         if self._last_number is not None and frame.number <= self._last_number:
             self.reset()
         self._last_number = frame.number
-        idx = np.flatnonzero(frame.usable)
+        idx = frame.usable.nonzero()[0]
         if idx.size == 0:
             return frame
         pos = frame.positions[idx].astype(np.float64)
@@ -84,7 +84,9 @@ class CleanOutliers(Stage):
             rest = d[profile & ~out]
             if rest.size < p.min_points:
                 break
-            limit = rest.mean() + p.n_sd * rest.std()
+            mean = rest.sum() / rest.size  # by hand: np.mean/np.std cost 3x more on a few dozen values
+            dev = rest - mean
+            limit = mean + p.n_sd * np.sqrt(np.dot(dev, dev) / rest.size)
             new = ~out & (d > limit) & (d > p.min_distance_mm)
             if not new.any():
                 break

@@ -34,7 +34,7 @@ class CleanOverlap(Stage):
         if self._last_number is not None and frame.number <= self._last_number:
             self.reset()  # a new stream: numbers went backwards
         self._last_number = frame.number
-        usable = np.flatnonzero(frame.usable)
+        usable = frame.usable.nonzero()[0]
         ids = frame.ids[usable]
         has_id = ids >= 0
         age = np.zeros(usable.size, np.int64)

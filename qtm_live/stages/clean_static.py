@@ -77,7 +77,7 @@ class CleanStatic(Stage):
         if self._last_number is not None and n_now <= self._last_number:
             self.reset()
         self._last_number = n_now
-        idx = np.flatnonzero(frame.usable & (frame.ids >= 0))
+        idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         if idx.size == 0:
             return frame
         pos = frame.positions[idx]

@@ -253,7 +253,7 @@ class Stitch(Stage):
             self.reset()
         self._last_number = n
         store, table = self.store, self.store.table
-        idx = np.flatnonzero(frame.usable & (frame.ids >= 0))
+        idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         ids = frame.ids[idx]
         pos = frame.positions[idx].astype(np.float64)
         rows = table.update(n, ids, frame.positions[idx])

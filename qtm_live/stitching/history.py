@@ -40,6 +40,8 @@ class TrajectoryTable:
         self._order = np.zeros(0, np.int64)  # rows sorted by id
         self._sorted_ids = np.zeros(0, np.int64)
         self._frames_since_evict = 0
+        self._prev_ids: np.ndarray | None = None  # the last update's ids and rows (see update)
+        self._prev_rows = np.zeros(0, np.int64)
         self.add_column("ids", np.int64, (), 0)
         self.add_column("first", np.int64, (), 0)
         self.add_column("last", np.int64, (), 0)
@@ -118,6 +120,7 @@ class TrajectoryTable:
             self._m = k
             self._views()
             self._reindex()
+            self._prev_ids = None  # rows moved
         return gone
 
     def update(self, frame_number: int, ids: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -127,11 +130,12 @@ class TrajectoryTable:
         if self._frames_since_evict >= self.evict_every:
             self._frames_since_evict = 0
             self.evict(frame_number)
-        rows = self.rows_of(ids)
-        unknown = rows < 0
-        if unknown.any():
-            new_ids, inverse = np.unique(ids[unknown], return_inverse=True)
-            rows[unknown] = self._insert(new_ids, frame_number)[inverse]
+        prev = self._prev_ids
+        if prev is not None and prev.shape == ids.shape and (prev == ids).all():
+            rows = self._prev_rows  # most frames: the same trajectories as the last update
+        else:
+            rows = self._lookup(ids, frame_number)
+            self._prev_ids, self._prev_rows = ids.copy(), rows
         c = self.cols
         hist, hf = c["hist"], c["hist_frame"]
         if self.history > 1:
@@ -141,6 +145,17 @@ class TrajectoryTable:
         hf[rows, 0] = frame_number
         c["last"][rows] = frame_number
         c["count"][rows] += 1
+        return rows
+
+    def _lookup(self, ids: np.ndarray, frame_number: int) -> np.ndarray:
+        """Rows of `ids`, inserting the unknown ones (read-only: it is reused while the
+        table's rows do not move)."""
+        rows = self.rows_of(ids)
+        unknown = (rows < 0).nonzero()[0]
+        if unknown.size:
+            order = np.argsort(ids[unknown])  # ids are unique: a sort, not np.unique
+            rows[unknown[order]] = self._insert(ids[unknown[order]], frame_number)
+        rows.flags.writeable = False
         return rows
 
     def consecutive(self, rows: np.ndarray, frame_number: int) -> np.ndarray:
