@@ -138,7 +138,8 @@ class QtmSource:
         self._conn = None
         self._paused = False
         self._streamed = False  # the current connection delivered at least one frame
-        self._streamed_lost_at: float | None = None  # monotonic time a streaming connection ended
+        self.lost_at: float | None = None  # time.monotonic() when a streaming connection last ended
+        self.session_started_at: float | None = None  # time.monotonic() of the last SessionStarted
         self._fast_attempts = 0  # attempts made inside the fast-retry window
 
     # -- callbacks from qtm-rt: tiny, never raise ---------------------------------------
@@ -231,7 +232,7 @@ class QtmSource:
                     # a connection that streamed resets the backoff (it ends by raising, so
                     # this cannot hang on a normal return) and opens the fast-retry window
                     attempt = self._fast_attempts = 0
-                    self._streamed_lost_at = time.monotonic()
+                    self.lost_at = time.monotonic()
                 if self._stop.is_set():
                     break
                 attempt += 1
@@ -255,7 +256,7 @@ class QtmSource:
     def retry_delay(self, attempt: int, now: float | None = None) -> float:
         """Seconds before reconnect attempt `attempt` (1 = first after a failure)."""
         p = self.params
-        lost = self._streamed_lost_at
+        lost = self.lost_at
         now = time.monotonic() if now is None else now
         if lost is not None and now - lost < p.fast_retry_window:
             self._fast_attempts = attempt
@@ -299,6 +300,7 @@ class QtmSource:
             raise ProtocolError("GetParameters reply has no General/Frequency")
         self.parameters = params
         self.session_id += 1
+        self.session_started_at = time.monotonic()
         self._last_frame_number = None
         self.queue.put_nowait(
             SessionStarted(

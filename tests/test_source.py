@@ -216,7 +216,7 @@ def test_retry_delay_fast_after_streaming_then_backoff_from_its_first_step():
     s = QtmSource(SourceParams(backoff_initial=0.2, backoff_max=5.0, backoff_jitter=0.25,
                                fast_retry_interval=0.1, fast_retry_window=5.0))
     assert 0.15 <= s.retry_delay(1, now=0.0) <= 0.25  # never streamed: the usual backoff
-    s._streamed_lost_at = 100.0
+    s.lost_at = 100.0
     assert s.retry_delay(1, now=100.0) == 0.0  # a stream just ended: at once
     assert all(0.075 <= s.retry_delay(a, now=100.0 + a * 0.1) <= 0.125 for a in range(2, 40))
     # past the window the backoff starts over at its first step, not at attempt 40's cap
