@@ -143,7 +143,7 @@ async def run(n_clients: int, seconds: float, rate: float) -> None:
     # clients' window, so every published frame can arrive before they stop.
     ctx = mp.get_context("spawn")
     ready, result_q = ctx.Event(), ctx.Queue()
-    window = seconds + 3.0
+    window = seconds + 1.5
     proc = ctx.Process(
         target=clients_process, args=(server.ws_url, n_clients, window, ready, result_q)
     )

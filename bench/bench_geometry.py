@@ -99,7 +99,8 @@ def line(name: str, s: dict, secs: float, frames: int) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="3 synthetic takes, 1 real take, a 20 s speed take")
+    ap.add_argument("--quick", action="store_true",
+                    help="3 synthetic takes, 1 real take, pelvis from the stage only, 1 live take, a 20 s speed take")
     args = ap.parse_args()
     from qtm_live.synth import generate_take
     from qtm_live.synth.corrupt import corrupt_recording
@@ -108,7 +109,7 @@ def main() -> int:
     ms = load_markerset()
     tmp = Path(tempfile.mkdtemp(prefix="bench_geometry_"))
     specs = DEFAULT_SET[:3] if args.quick else DEFAULT_SET
-    for pelvis_mode in ("stage", "truth"):
+    for pelvis_mode in ("stage",) if args.quick else ("stage", "truth"):
         print(f"== default synthetic set, pelvis from {pelvis_mode}, reference: synthetic swimmer (no calibration)")
         accs, recon_ok = [], []
         for spec in specs:
@@ -172,7 +173,7 @@ def main() -> int:
     from qtm_live.c3dio import recording_frames
     from qtm_live.stages.base import StageContext, build_stage
 
-    for spec in DEFAULT_SET[:3]:
+    for spec in DEFAULT_SET[:1] if args.quick else DEFAULT_SET[:3]:
         tk = spec.generate()
         ctx = StageContext(markerset=ms, rate=tk.raw.rate)
         pel, geo = build_stage("pelvis", {}, ctx), build_stage("label_geometry", {}, ctx)

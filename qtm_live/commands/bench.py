@@ -24,13 +24,13 @@ BENCH = ROOT / "bench"
 # script -> (quick arguments, full arguments). Order: cheap and foundational first.
 SUITE: dict[str, tuple[list[str], list[str]]] = {
     "bench_synth.py": ([], []),
-    "bench_replay.py": (["--seconds", "10", "--max-frames", "5000"], ["--seconds", "60"]),
+    "bench_replay.py": (["--seconds", "6", "--max-frames", "5000"], ["--seconds", "60"]),
     "bench_runtime.py": (["--quick"], []),
     "bench_stitch.py": (["--quick"], []),
     "bench_pelvis.py": (["--quick"], []),
     "bench_labeller.py": (["--quick", "--no-ablations"], []),
     "bench_geometry.py": (["--quick"], []),
-    "bench_fanout.py": (["--seconds", "10"], []),
+    "bench_fanout.py": (["--seconds", "5"], []),
     "bench_redis.py": (["--quick"], []),
     "bench_e2e.py": (["--quick"], ["--seconds", "60"]),
     "bench_longrun.py": (["--quick"], []),
