@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from qtm_live.c3dio import Recording, read_c3d
 from qtm_live.errors import InputFileError
@@ -54,3 +55,31 @@ def test_stage_takes_the_subject_geometry_from_context_calibration(shared_c3d):
     i, j = MS.index["LKNEE"], MS.index["LHIP"]
     pos = rec.select_points(MS.labels).positions
     assert stage._mean[i, j] == pytest.approx(np.linalg.norm(pos[:, i] - pos[:, j], axis=1).mean(), rel=1e-6)
+
+
+def test_calibration_copies_drop_ankles_like_the_live_noise_model(shared_c3d):
+    """The fine-tuning copies come from the synthetic swimmer's noise model: a dropped ankle
+    (the case that makes a low calf marker look like an ankle) in a good share of them, every
+    copy at the 100 Hz training rate, reoriented, with non-marker points."""
+    from qtm_live.labeller.dataset import c3d_takes
+
+    rec = read_c3d(shared_c3d("qualisys_isb_200hz_swimmer21.c3d")).slice_frames(0, 170)
+    takes = c3d_takes([rec], MS, 16, seed=3)
+    assert len(takes) == 16
+    ankles = {MS.index["LANKLE"], MS.index["RANKLE"]}
+    dropped = sum(1 for t in takes if not ankles <= set(t.point_label[t.point_label >= 0].tolist()))
+    assert 4 <= dropped <= 15
+    assert all(t.rate == 100.0 and t.n_frames == 85 for t in takes)
+    assert sum((t.point_label < 0).any() for t in takes) >= 8
+    # the same seed gives the same copies
+    again = c3d_takes([rec], MS, 2, seed=3)
+    np.testing.assert_array_equal(again[0].positions, takes[0].positions)
+
+
+def test_fine_tuning_is_deterministic_under_a_seed(shared_c3d):
+    rec = read_c3d(shared_c3d("qualisys_gait_cgm2_1_swimmer21.c3d")).slice_frames(0, 60)
+    kw = {"seconds": 60, "copies": 3, "epochs": 2, "steps_per_epoch": 3, "batch": 8, "progress": False}
+    a = calibrate(tiny_checkpoint(), rec, MS, seed=4, **kw).net.state_dict()
+    b = calibrate(tiny_checkpoint(), rec, MS, seed=4, **kw).net.state_dict()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k

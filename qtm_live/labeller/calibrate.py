@@ -46,10 +46,19 @@ def calibrate(
     seed: int = 0,
     seconds: float = 120.0,
     copies: int = 24,
+    epochs: int = 4,
+    steps_per_epoch: int = 30,
+    batch: int = 64,
+    lr: float = 1e-3,
     progress: bool = True,
     command: str = "",
 ) -> Checkpoint:
-    """A new checkpoint for the subject of `rec` (a labelled Recording with the 21 labels)."""
+    """A new checkpoint for the subject of `rec` (a labelled Recording with the 21 labels).
+
+    Fine-tuning runs a fixed number of steps (`epochs` x `steps_per_epoch` batches of `batch`
+    windows) and keeps the best validation epoch, so the result depends on the seed only, not
+    on the machine's load; `seconds` is a safety limit (0: geometry only, no fine-tuning).
+    """
     t0 = time.time()
     clean = labelled_clean(rec, markerset)
     stats = segment_statistics([clean], markerset)
@@ -66,14 +75,14 @@ def calibrate(
         budget = max(5.0, seconds - (time.time() - t0))
         res = train(
             tr, va, cfg,
-            TrainSettings(seed=seed, lr=5e-4, steps_per_epoch=40, max_epochs=20, patience=3,
-                          time_budget_s=budget, progress=progress, val_windows=600),
+            TrainSettings(seed=seed, lr=lr, batch=batch, steps_per_epoch=steps_per_epoch, max_epochs=epochs,
+                          patience=epochs, time_budget_s=budget, progress=progress, val_windows=400),
             init_state=base.net.state_dict(),
         )
         net = res.net
         record["calibration"] = {
             "trial": rec.source, "frames": rec.n_frames, "seed": seed, "copies": copies,
-            "seconds": round(time.time() - t0, 1), "best_epoch": res.best_epoch,
+            "steps": epochs * steps_per_epoch, "batch": batch, "lr": lr, "seconds": round(time.time() - t0, 1), "best_epoch": res.best_epoch,
             "val": res.history[res.best_epoch - 1] if res.best_epoch else None, "stopped": res.stopped,
             "command": command,
         }

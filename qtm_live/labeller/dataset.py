@@ -412,22 +412,50 @@ def labelled_clean(rec, markerset) -> np.ndarray:
     return rec.select_points(list(markerset.labels)).positions.astype(np.float64)
 
 
-def c3d_takes(recs, markerset, copies: int, seed: int) -> list[LabelledTake]:
-    """`copies` corrupted, reoriented versions of each labelled recording."""
+def resample_to(clean: np.ndarray, rate: float, target: float = 100.0) -> np.ndarray:
+    """(T, M, 3) positions linearly resampled from `rate` to `target` Hz (unchanged when the
+    rates agree within 1 Hz), so windows and velocities mean the same time as in training."""
+    if abs(rate - target) <= 1.0:
+        return clean
+    n = clean.shape[0]
+    t_new = np.arange(0, n - 1, rate / target)
+    i0 = np.floor(t_new).astype(int)
+    fr = (t_new - i0)[:, None, None]
+    return clean[i0] * (1 - fr) + clean[np.minimum(i0 + 1, n - 1)] * fr
+
+
+def c3d_takes(recs, markerset, copies: int, seed: int, *, noise_model: bool = True) -> list[LabelledTake]:
+    """`copies` corrupted, reoriented versions of each labelled recording, at 100 Hz.
+
+    With `noise_model` (the default) each copy goes through the synthetic swimmer's own noise
+    model (`qtm_live.synth.corrupt.corrupt_recording`: occlusion tracklets, ghosts, duplicates,
+    outliers, extraneous markers, a dropped ankle or both hands, jitter, underwater
+    reorientation), the one the base network is trained with. That matters for fine-tuning:
+    a subject whose calf marker sits low on the shank looks like an ankle exactly when the
+    ankle is missing, and only copies that drop it as often as the live stream does teach
+    the network that subject's difference (the simpler `corrupt_labelled` drops one random
+    marker in 40 % of the copies, an ankle in 2 %). Without it, `corrupt_labelled`.
+    """
     rng = np.random.default_rng(seed)
     pidx = tuple(markerset.index[p] for p in PELVIS)
     out = []
     for rec in recs:
-        clean = labelled_clean(rec, markerset)
-        if abs(rec.rate - 100.0) > 1.0:
-            # resample to the training rate so windows and velocities mean the same time
-            step = rec.rate / 100.0
-            t_new = np.arange(0, rec.n_frames - 1, step)
-            i0 = np.floor(t_new).astype(int)
-            fr = (t_new - i0)[:, None, None]
-            clean = clean[i0] * (1 - fr) + clean[np.minimum(i0 + 1, rec.n_frames - 1)] * fr
+        clean = resample_to(labelled_clean(rec, markerset), float(rec.rate))
+        if noise_model:
+            from qtm_live.c3dio import Recording
+            from qtm_live.synth.corrupt import corrupt_recording
+
+            res = np.where(np.isnan(clean[..., 0]), -1.0, 0.5).astype(np.float32)
+            r100 = Recording(list(markerset.labels), 100.0, clean.astype(np.float32), res, 1, rec.source)
         for _ in range(copies):
-            out.append(corrupt_labelled(clean, pidx, 100.0, rng, name=rec.source))
+            if not noise_model:
+                out.append(corrupt_labelled(clean, pidx, 100.0, rng, name=rec.source))
+                continue
+            take = from_synth(corrupt_recording(r100, seed=int(rng.integers(2**31)), reorient=True,
+                                                markerset=markerset), markerset)
+            if np.isnan(take.pelvis[..., 0]).any(axis=1).all():
+                continue  # no frame with the whole pelvis: nothing to align, as live
+            out.append(take)
     return out
 
 
