@@ -11,6 +11,7 @@ Body frame: origin at the pelvis centre (mean of the three pelvis markers), +x f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,8 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
     """(..., 3, 3) orthonormal axes (columns) of pelvis triangle(s): y from right to left waist,
     x from the spine towards the waist midpoint (made perpendicular to y), z = x cross y."""
+    if all(isinstance(v, np.ndarray) and v.shape == (3,) and v.dtype == np.float64 for v in (s, left, right)):
+        return _one_triangle_axes(s, left, right)
     y = left - right
     y = y / np.sqrt(np.sum(y * y, axis=-1, keepdims=True))
     f = 0.5 * (left + right) - s
@@ -42,6 +45,25 @@ def triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndar
     x = x / np.sqrt(np.sum(x * x, axis=-1, keepdims=True))
     z = cross3(x, y)
     return np.stack([x, y, z], axis=-1)
+
+
+def _one_triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """`triangle_axes` of one triangle in plain floats: the tracker asks for it several times a
+    frame, and on 3-vectors numpy's per-call cost is most of the time. Same operations in the
+    same order as the array version, so the same numbers."""
+    sx, sy, sz = (float(v) for v in s)
+    lx, ly, lz = (float(v) for v in left)
+    rx, ry, rz = (float(v) for v in right)
+    yx, yy, yz = lx - rx, ly - ry, lz - rz
+    n = math.sqrt(yx * yx + yy * yy + yz * yz)
+    yx, yy, yz = yx / n, yy / n, yz / n
+    fx, fy, fz = 0.5 * (lx + rx) - sx, 0.5 * (ly + ry) - sy, 0.5 * (lz + rz) - sz
+    d = fx * yx + fy * yy + fz * yz
+    xx, xy, xz = fx - d * yx, fy - d * yy, fz - d * yz
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / n, xy / n, xz / n
+    zx, zy, zz = xy * yz - xz * yy, xz * yx - xx * yz, xx * yy - xy * yx
+    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
 @dataclass(frozen=True)

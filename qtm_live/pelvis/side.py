@@ -29,17 +29,53 @@ def body_axes(
     return triangle_axes(s, left, right) @ ref.tilt.T
 
 
-def _scores(points, apex, w1, w2, tilt, offset, template, cap_mm) -> np.ndarray:
+def _hypothesis_axes(apex: np.ndarray, w1: np.ndarray, w2: np.ndarray) -> np.ndarray:
+    """(2, 3, 3) triangle axes under W1-left and W1-right (before the subject's tilt)."""
+    return triangle_axes(np.stack([apex, apex]), np.stack([w1, w2]), np.stack([w2, w1]))
+
+
+def _scores(points, centre, raw_axes, tilt, offset, template, cap_mm) -> np.ndarray:
     """(2,) template scores of the hypotheses W1-left and W1-right: mean over template markers
     of the distance from the predicted position to the nearest point, capped."""
-    centre = (apex + w1 + w2) / 3.0
-    axes = (
-        triangle_axes(np.stack([apex, apex]), np.stack([w1, w2]), np.stack([w2, w1])) @ tilt.T
-    )  # (2, 3, 3)
+    axes = raw_axes @ tilt.T  # (2, 3, 3)
     pred = centre + np.einsum("kj,hij->hki", template - offset, axes)
     diff = pred[:, :, None, :] - points[None, None, :, :]
     d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))  # (2, k)
     return np.minimum(d, cap_mm).mean(axis=1)
+
+
+def body_fit_scores(
+    points: np.ndarray,
+    s: np.ndarray,
+    w1: np.ndarray,
+    w2: np.ndarray,
+    ref: PelvisReference,
+    cap_mm: float,
+    size: float = 1.0,
+) -> tuple[float, float, float]:
+    """`template_evidence` and `decoy_margin` of one triangle at once: (evidence, best score,
+    decoy margin). The tracker asks for all three every few frames; the hypotheses' axes are
+    shared."""
+    if len(points) == 0:
+        return 0.0, cap_mm, -np.inf
+    centre = (s + w1 + w2) / 3.0
+    raw = _hypothesis_axes(s, w1, w2)
+    if len(ref.template):
+        sc = _scores(points, centre, raw, ref.tilt, np.zeros(3), ref.template * size, cap_mm)
+        evidence, best = float(sc[1] - sc[0]), float(sc.min())
+    else:
+        evidence, best = 0.0, cap_mm
+    return evidence, best, _decoy(points, centre, raw, ref, cap_mm, size)
+
+
+def _decoy(points, centre, raw, ref: PelvisReference, cap_mm: float, size: float) -> float:
+    if ref.decoy_tilt is None:
+        return -np.inf
+    keep = np.array([n != "STOM" for n in ref.template_names])
+    tmpl = ref.template[keep] * size
+    real = _scores(points, centre, raw, ref.tilt, np.zeros(3), tmpl, cap_mm).min()
+    decoy = _scores(points, centre, raw, ref.decoy_tilt, ref.decoy_offset * size, tmpl, cap_mm).min()
+    return float(real - decoy)
 
 
 def template_evidence(
@@ -57,8 +93,8 @@ def template_evidence(
     `size` scales the template to the subject."""
     if len(points) == 0 or len(ref.template) == 0:
         return 0.0, cap_mm
-    sc = _scores(points, s, w1, w2, ref.tilt, np.zeros(3), ref.template * size, cap_mm)
-    return float(sc[1] - sc[0]), float(sc.min())
+    evidence, best, _ = body_fit_scores(points, s, w1, w2, ref, cap_mm, size)
+    return evidence, best
 
 
 def decoy_margin(
@@ -75,11 +111,7 @@ def decoy_margin(
     The STOM template marker is left out of both scores (the apex itself is excluded)."""
     if ref.decoy_tilt is None or len(points) == 0:
         return -np.inf
-    keep = np.array([n != "STOM" for n in ref.template_names])
-    tmpl = ref.template[keep] * size
-    real = _scores(points, s, w1, w2, ref.tilt, np.zeros(3), tmpl, cap_mm).min()
-    decoy = _scores(points, s, w1, w2, ref.decoy_tilt, ref.decoy_offset * size, tmpl, cap_mm).min()
-    return float(real - decoy)
+    return _decoy(points, (s + w1 + w2) / 3.0, _hypothesis_axes(s, w1, w2), ref, cap_mm, size)
 
 
 def labelled_evidence(

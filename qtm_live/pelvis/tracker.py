@@ -316,8 +316,7 @@ class PelvisTracker:
         others[idx] = False
         s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
         cap = self.cfg.template_cap_mm * self.ref.scale * size
-        delta, score = side.template_evidence(pos[others], s_, w1, w2, self.ref, cap, size)
-        decoy = side.decoy_margin(pos[others], s_, w1, w2, self.ref, cap, size)
+        delta, score, decoy = side.body_fit_scores(pos[others], s_, w1, w2, self.ref, cap, size)
         ok = (
             score <= self.cfg.template_gate_mm * self.ref.scale * size
             and decoy <= self.cfg.decoy_margin_mm * self.ref.scale
