@@ -30,7 +30,6 @@ import math
 import mimetypes
 import socket
 from pathlib import Path
-from typing import Self
 from urllib.parse import parse_qs, urlsplit
 
 from websockets.asyncio.server import Server, ServerConnection, serve
@@ -39,6 +38,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from server.hub import Hub
+from server.lifecycle import SinkServer
 from server.ws_sink import HubSink
 
 log = logging.getLogger(__name__)
@@ -84,7 +84,7 @@ def _single(headers: Headers, name: str) -> str | None:
     return values[0] if values else None
 
 
-class StreamServer:
+class StreamServer(SinkServer):
     """WebSocket stream + dashboard on one port. `sink` is the runtime's Sink (after start)."""
 
     def __init__(
@@ -156,23 +156,13 @@ class StreamServer:
             await self._server.wait_closed()
             self._server = None
 
-    async def __aenter__(self) -> Self:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
-
     @property
     def sink(self) -> HubSink:
-        if self._sink is None:
-            raise RuntimeError("StreamServer.sink is available after `await start()`")
-        return self._sink
+        return super().sink
 
-    @property
-    def port(self) -> int:
+    def _bound_port(self) -> int | None:
         if self._server is None:
-            return self.requested_port
+            return None
         return int(self._server.sockets[0].getsockname()[1])
 
     @property

@@ -22,7 +22,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
-from typing import Self
 
 import numpy as np
 
@@ -32,6 +31,7 @@ from qtm_live.rt.params_xml import TakeParameters
 from qtm_live.session import Revision, SessionInfo, Stats
 from replay.server import ReplayServer
 from replay.source import QueueSource, RTFrame
+from server.lifecycle import SinkServer
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +121,7 @@ class RtOutSink:
         self.closed = True
 
 
-class LabelledRtServer:
+class LabelledRtServer(SinkServer):
     """A QTM RT server streaming the labelled output (see the module docstring)."""
 
     def __init__(
@@ -171,19 +171,9 @@ class LabelledRtServer:
             await self._sink.aclose()
         await self.replay.close()
 
-    async def __aenter__(self) -> Self:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
-
     @property
     def sink(self) -> RtOutSink:
-        if self._sink is None:
-            raise RuntimeError("LabelledRtServer.sink is available after `await start()`")
-        return self._sink
+        return super().sink
 
-    @property
-    def port(self) -> int:
-        return self.replay.port if self.replay.port is not None else self.requested_port
+    def _bound_port(self) -> int | None:
+        return self.replay.port

@@ -128,6 +128,8 @@ async def test_session_first_then_frames_matching_the_sink_input(server, ms):
         server.sink.on_session(SessionInfo(markerset=ms, rate=100.0, source="take-2", session_id=1))
         server.sink.on_frame(labelled_frames(ms, 1, start=500)[0])
         msg = await recv_json(ws)
+        while msg["type"] == "stats":  # a once-a-second stats message may already be on its way
+            msg = await recv_json(ws)
         assert msg["type"] == "session" and msg["source"] == "take-2" and msg["session_id"] == 1
         assert (await recv_type(ws, "frame"))["frame"] == 500
 
