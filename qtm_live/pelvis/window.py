@@ -62,7 +62,8 @@ class PointWindow:
             if s is None:
                 s = self._allocate(key)
             slots[k] = s
-        if len(slots) and len(np.unique(slots)) != len(slots):
+        srt = np.sort(slots)
+        if len(slots) > 1 and (srt[1:] == srt[:-1]).any():
             # Two points with one key in a frame (a stitching fault): keep the first of each.
             _, first = np.unique(slots, return_index=True)
             keep = np.zeros(len(slots), bool)
