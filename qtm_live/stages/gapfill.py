@@ -57,10 +57,14 @@ class GapFill(Stage):
             self.reset()
         self._last_number = n
         m = self.m
-        sel = np.flatnonzero(frame.usable & (frame.labels >= 0) & (frame.labels < m) & (frame.status == Status.MEASURED))
+        sel = (frame.usable & (frame.labels >= 0) & (frame.labels < m) & (frame.status == Status.MEASURED)).nonzero()[0]
         labs = frame.labels[sel].astype(np.int64)
-        labs, first = np.unique(labs, return_index=True)  # one point per label
-        sel = sel[first]
+        # One point per label, the first (np.unique(return_index=True) by a stable sort, cheaper).
+        order = np.argsort(labs, kind="stable")
+        srt = labs[order]
+        keep = np.ones(srt.size, bool)
+        keep[1:] = srt[1:] != srt[:-1]
+        labs, sel = srt[keep], sel[order[keep]]
         now = np.full((m, 3), np.nan)
         now[labs] = frame.positions[sel]
         present = np.zeros(m, bool)
