@@ -50,6 +50,7 @@ def calibrate(
     steps_per_epoch: int = 30,
     batch: int = 64,
     lr: float = 1e-3,
+    window: int | None = None,
     progress: bool = True,
     command: str = "",
 ) -> Checkpoint:
@@ -76,13 +77,15 @@ def calibrate(
         res = train(
             tr, va, cfg,
             TrainSettings(seed=seed, lr=lr, batch=batch, steps_per_epoch=steps_per_epoch, max_epochs=epochs,
-                          patience=epochs, time_budget_s=budget, progress=progress, val_windows=400),
+                          patience=epochs, time_budget_s=budget, progress=progress, val_windows=400,
+                          window=window or max(2, base.cfg.window // 2), optimizer="plain"),
             init_state=base.net.state_dict(),
         )
         net = res.net
         record["calibration"] = {
             "trial": rec.source, "frames": rec.n_frames, "seed": seed, "copies": copies,
-            "steps": epochs * steps_per_epoch, "batch": batch, "lr": lr, "seconds": round(time.time() - t0, 1), "best_epoch": res.best_epoch,
+            "steps": epochs * steps_per_epoch, "batch": batch, "lr": lr,
+            "window": window or max(2, base.cfg.window // 2), "seconds": round(time.time() - t0, 1), "best_epoch": res.best_epoch,
             "val": res.history[res.best_epoch - 1] if res.best_epoch else None, "stopped": res.stopped,
             "command": command,
         }

@@ -32,6 +32,54 @@ class TrainSettings:
     birth_fraction: float = 0.4  # share of windows that start at a tracklet's first frame
     val_windows: int = 1500
     progress: bool = True
+    window: int | None = None  # longest training window (frames); None: the model's own window
+    # "torch": torch.optim.Adam + CosineAnnealingLR (what the shipped checkpoint was trained
+    # with); "plain": `PlainAdam`, the same update written out, which spares the seconds that
+    # torch.optim's first use spends importing torch._dynamo (a quarter of a subject
+    # calibration's time)
+    optimizer: str = "torch"
+
+
+class PlainAdam:
+    """Adam (Kingma and Ba; torch's single-tensor update, no weight decay) with a cosine
+    learning rate from `lr` to 0 over `total_steps`, on plain tensors: no torch.optim import."""
+
+    def __init__(self, params, lr: float, total_steps: int, betas=(0.9, 0.999), eps: float = 1e-8):
+        self.params = [p for p in params if p.requires_grad]
+        self.lr0, self.total = float(lr), max(1, int(total_steps))
+        self.b1, self.b2, self.eps = betas[0], betas[1], eps
+        self.m = [torch.zeros_like(p) for p in self.params]
+        self.v = [torch.zeros_like(p) for p in self.params]
+        self.t = 0
+
+    def zero_grad(self) -> None:
+        for p in self.params:
+            p.grad = None
+
+    @torch.no_grad()
+    def step(self) -> None:
+        lr = 0.5 * self.lr0 * (1.0 + math.cos(math.pi * min(self.t, self.total) / self.total))
+        self.t += 1
+        bc1 = 1.0 - self.b1**self.t
+        bc2 = math.sqrt(1.0 - self.b2**self.t)
+        for p, m, v in zip(self.params, self.m, self.v):
+            if p.grad is None:
+                continue
+            g = p.grad
+            m.lerp_(g, 1.0 - self.b1)
+            v.mul_(self.b2).addcmul_(g, g, value=1.0 - self.b2)
+            p.addcdiv_(m, (v.sqrt() / bc2).add_(self.eps), value=-lr / bc1)
+
+
+def _clip_grad_norm(params, max_norm: float) -> None:
+    """torch.nn.utils.clip_grad_norm_ for one device, without its torch._dynamo import."""
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return
+    total = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+    coef = torch.clamp(max_norm / (total + 1e-6), max=1.0)
+    for g in grads:
+        g.mul_(coef)
 
 
 @dataclass
@@ -103,11 +151,18 @@ def train(
     net = LabellerNet(cfg)
     if init_state is not None:
         net.load_state_dict(init_state)
-    opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=settings.max_epochs * settings.steps_per_epoch)
+    total_steps = settings.max_epochs * settings.steps_per_epoch
+    plain = settings.optimizer == "plain"
+    if plain:
+        opt = PlainAdam(net.parameters(), settings.lr, total_steps)
+        sched = None
+    else:
+        opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total_steps)
     crit = nn.CrossEntropyLoss(ignore_index=-100)
     vrng = np.random.default_rng(settings.seed + 1)
-    vs, vl = sample_windows(val_ws, settings.val_windows, cfg.window, vrng, settings.birth_fraction)
+    win = int(settings.window or cfg.window)
+    vs, vl = sample_windows(val_ws, settings.val_windows, win, vrng, settings.birth_fraction)
     order = np.argsort(vl)
     val_batches = [gather(val_ws, vs[order[i : i + 256]], vl[order[i : i + 256]]) for i in range(0, len(order), 256)]
     best = (math.inf, 0.0)
@@ -120,15 +175,19 @@ def train(
         net.train()
         run_loss = 0.0
         for step in range(1, settings.steps_per_epoch + 1):
-            s, ln = sample_windows(train_ws, settings.batch, cfg.window, rng, settings.birth_fraction)
+            s, ln = sample_windows(train_ws, settings.batch, win, rng, settings.birth_fraction)
             x, y, _ = gather(train_ws, s, ln)
             logits, _ = net(x)
             loss = crit(logits.reshape(-1, logits.shape[-1]), y.reshape(-1))
             opt.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            if plain:
+                _clip_grad_norm(opt.params, 1.0)
+            else:
+                nn.utils.clip_grad_norm_(net.parameters(), 1.0)
             opt.step()
-            sched.step()
+            if sched is not None:
+                sched.step()
             run_loss = 0.95 * run_loss + 0.05 * loss.item() if step > 1 else loss.item()
             if settings.progress and (step % 10 == 0 or step == settings.steps_per_epoch):
                 out.write(_bar(epoch, step, settings.steps_per_epoch, run_loss, best[1] if epoch > 1 else None, t0))
