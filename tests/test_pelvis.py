@@ -184,9 +184,9 @@ def test_template_chirality_tells_left_without_history(euler):
     rot = Rotation.from_euler("xyz", euler, degrees=True).as_matrix()
     p = posed(rot)
     others = np.delete(p, [S, L, R], axis=0)
-    delta, score = side.template_evidence(others, p[S], p[L], p[R], REF, 120.0)
+    delta, score, _ = side.body_fit_scores(others, p[S], p[L], p[R], REF, 120.0)
     assert delta > 50.0 and score < 5.0
-    swapped, _ = side.template_evidence(others, p[S], p[R], p[L], REF, 120.0)
+    swapped, _, _ = side.body_fit_scores(others, p[S], p[R], p[L], REF, 120.0)
     assert swapped == pytest.approx(-delta)
 
 
@@ -194,9 +194,9 @@ def test_decoy_margin_flags_stom_as_apex():
     rot = Rotation.from_euler("xyz", [20, 130, 10], degrees=True).as_matrix()
     p = posed(rot)
     others = np.delete(p, [S, L, R], axis=0)
-    assert side.decoy_margin(others, p[S], p[L], p[R], REF, 120.0) < 0
+    assert side.body_fit_scores(others, p[S], p[L], p[R], REF, 120.0)[2] < 0
     others = np.delete(p, [STOM, L, R], axis=0)
-    assert side.decoy_margin(others, p[STOM], p[L], p[R], REF, 120.0) > 20.0
+    assert side.body_fit_scores(others, p[STOM], p[L], p[R], REF, 120.0)[2] > 20.0
 
 
 def test_translation_evidence_follows_the_nearer_waist():

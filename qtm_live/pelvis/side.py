@@ -53,9 +53,18 @@ def body_fit_scores(
     cap_mm: float,
     size: float = 1.0,
 ) -> tuple[float, float, float]:
-    """`template_evidence` and `decoy_margin` of one triangle at once: (evidence, best score,
-    decoy margin). The tracker asks for all three every few frames; the hypotheses' axes are
-    shared."""
+    """How well (spine, waist 1, waist 2) explains the other points: (evidence, best score,
+    decoy margin), computed together because the tracker asks for all three and they share the
+    hypotheses' axes.
+
+    - evidence = score(W1 right) - score(W1 left) in mm, where a hypothesis' score is the mean
+      over template markers of the distance to the nearest point, capped at cap_mm; positive:
+      waist 1 is the left one. `best` is the better hypothesis' score;
+    - decoy margin: how much better (mm) the body is explained if the apex is STOM rather than
+      SPINE (the STOM / waist triangle is the one near-copy of the pelvis on the body);
+      positive: decoy. The STOM template marker is left out of both of its scores.
+    `points` are the other usable points of the frame (pelvis excluded); `size` scales the
+    template to the subject."""
     if len(points) == 0:
         return 0.0, cap_mm, -np.inf
     centre = (s + w1 + w2) / 3.0
@@ -76,42 +85,6 @@ def _decoy(points, centre, raw, ref: PelvisReference, cap_mm: float, size: float
     real = _scores(points, centre, raw, ref.tilt, np.zeros(3), tmpl, cap_mm).min()
     decoy = _scores(points, centre, raw, ref.decoy_tilt, ref.decoy_offset * size, tmpl, cap_mm).min()
     return float(real - decoy)
-
-
-def template_evidence(
-    points: np.ndarray,
-    s: np.ndarray,
-    w1: np.ndarray,
-    w2: np.ndarray,
-    ref: PelvisReference,
-    cap_mm: float,
-    size: float = 1.0,
-) -> tuple[float, float]:
-    """(evidence, best score): evidence = score(W1 right) - score(W1 left) in mm, where a
-    hypothesis' score is the mean over template markers of the distance to the nearest point,
-    capped at cap_mm. `points` are the other usable points of the frame (pelvis excluded);
-    `size` scales the template to the subject."""
-    if len(points) == 0 or len(ref.template) == 0:
-        return 0.0, cap_mm
-    evidence, best, _ = body_fit_scores(points, s, w1, w2, ref, cap_mm, size)
-    return evidence, best
-
-
-def decoy_margin(
-    points: np.ndarray,
-    s: np.ndarray,
-    w1: np.ndarray,
-    w2: np.ndarray,
-    ref: PelvisReference,
-    cap_mm: float,
-    size: float = 1.0,
-) -> float:
-    """How much better (mm) the body is explained if the apex is STOM rather than SPINE: the
-    STOM / waist triangle is the one near-copy of the pelvis on the body. Positive: decoy.
-    The STOM template marker is left out of both scores (the apex itself is excluded)."""
-    if ref.decoy_tilt is None or len(points) == 0:
-        return -np.inf
-    return _decoy(points, (s + w1 + w2) / 3.0, _hypothesis_axes(s, w1, w2), ref, cap_mm, size)
 
 
 def labelled_evidence(
