@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import random
 import sys
 import time
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -261,10 +263,13 @@ async def main_async(a) -> dict:
             sent["n"] += 1
             await super().deliver(played)
 
+    servers: list[weakref.ref] = []  # every RT server started: a closed one must be freed
+
     async def start_replay(port: int, rate: float | None = None):
         rec = take if rate is None else type(take)(take.labels, rate, take.positions, take.residuals)
         srv = CountingReplay(ReplayTake.from_recording(rec), port=port, speed=None, loop=True)
         await srv.start()
+        servers.append(weakref.ref(srv))
         return srv
 
     replay = await start_replay(0)
@@ -298,6 +303,9 @@ async def main_async(a) -> dict:
     faults: list[dict] = []
     trace = MemoryTrace(a.trace) if a.trace else None
     rss: list[tuple[float, float, int]] = []
+    # beside RSS, what Python itself holds (pymalloc blocks, gc-tracked objects): if RSS grows
+    # and these do not, the growth is outside Python objects (allocator, torch, buffers)
+    py_held: list[tuple[int, int]] = []
     t_start = time.monotonic()
     setup_s = t_start - t_main
     next_sample = t_start
@@ -309,6 +317,7 @@ async def main_async(a) -> dict:
         now = time.monotonic()
         if now >= next_sample:
             rss.append((now - t_start, rss_mb(), processed))
+            py_held.append((sys.getallocatedblocks(), len(gc.get_objects())))
             next_sample += a.sample_s
         if stalled is None and processed >= stall_at:
             stalled = await stalled_client(url)
@@ -348,6 +357,8 @@ async def main_async(a) -> dict:
     hub_clients = len(app.stream_server.hub.clients)
     await app.close()
     await replay.close()
+    del replay
+    closed_alive = sum(w() is not None for w in servers)  # before any gc.collect(): refcount alone
 
     # -- recovery per fault: from its time, the first healthy frame with >= 80 % of the usual labels
     log = healthy[0].log
@@ -422,6 +433,7 @@ async def main_async(a) -> dict:
         "frames_per_s": round(delivered / wall, 1),
         "pipeline": [s.name for s in pipeline.stages],
         "rss_mb": [(round(t, 1), round(m, 1), n) for t, m, n in rss],
+        "python_blocks_and_gc_objects": py_held,
         "rss_slope_mb_per_min_after_warmup": slope,
         "rss_slope_mb_per_min_second_half": slope_half,
         "slope_meaningful": wall >= SLOPE_MIN_WALL_S,
@@ -437,6 +449,7 @@ async def main_async(a) -> dict:
         "healthy_clients_sessions": [c.sessions for c in healthy],
         "healthy_client_own_drops": healthy[0].stats.get("client_dropped"),
         "clients_left_in_hub_at_end": hub_clients,
+        "closed_rt_servers_still_alive": f"{closed_alive} of {len(servers)}",
         "faults": faults,
         "determinism": {"frames_compared": compared, "frames_differing": mismatched},
     }
@@ -472,6 +485,8 @@ def main(argv=None) -> dict:
     print(f"  frames: replay sent {res['sent_by_replay']}, source received {res['received_by_source']}, "
           f"pipeline delivered {res['delivered_by_pipeline']}, counted drops {res['counted_drops']}, "
           f"unaccounted {res['unaccounted_after_source']}, in the killed server's buffers {res['lost_in_transit_at_kills']}")
+    print(f"  RT servers started {res['closed_rt_servers_still_alive'].split(' of ')[1]}, still in memory after close: "
+          f"{res['closed_rt_servers_still_alive'].split(' of ')[0]}")
     print(f"  healthy clients got {res['healthy_clients_frames']} frames over {res['healthy_clients_sessions']} sessions")
     print(f"  determinism: {res['determinism']['frames_differing']} of {res['determinism']['frames_compared']} first-loop frames differ from an offline run")
     for f in res["faults"]:

@@ -113,6 +113,14 @@ class _GuardedReceiver:
         self.inner.data_received(data)
 
 
+async def _answered(what: str, coro, timeout: float):  # type: ignore[no-untyped-def]
+    """Await one command's answer under our own timeout; the error names the command."""
+    try:
+        return await asyncio.wait_for(coro, timeout=timeout)
+    except TimeoutError:
+        raise TimeoutError(f"{what}: no answer in {timeout:g} s") from None
+
+
 class QtmSource:
     """Connects, streams into `queue`, reconnects. Run `run()` as a task; `stop()` ends it."""
 
@@ -293,8 +301,8 @@ class QtmSource:
         self._paused = False
         protocol = conn._protocol  # noqa: SLF001 - the only way to guard qtm-rt's receiver
         protocol._receiver = _GuardedReceiver(protocol._receiver, self._on_violation)  # noqa: SLF001
-        await asyncio.wait_for(conn.get_state(), timeout=p.command_timeout)
-        xml = await asyncio.wait_for(conn.get_parameters(["general", "3d"]), timeout=p.command_timeout)
+        await _answered("getstate", conn.get_state(), p.command_timeout)
+        xml = await _answered("getparameters", conn.get_parameters(["general", "3d"]), p.command_timeout)
         params = parse_parameters_xml(xml.decode("utf-8", "replace") if isinstance(xml, bytes) else xml)
         if params.frequency is None:
             raise ProtocolError("GetParameters reply has no General/Frequency")
@@ -314,9 +322,10 @@ class QtmSource:
         )
         self._take_running = True
         self._last_packet_ns = time.perf_counter_ns()
-        await asyncio.wait_for(
+        await _answered(
+            "streamframes (first frame)",
             conn.stream_frames(components=[p.components], on_packet=self._on_packet),
-            timeout=p.command_timeout,
+            p.command_timeout,
         )
         self.state = "streaming"
         log.info("%s: streaming %s at %.1f Hz", self.name, p.components, params.frequency)

@@ -49,6 +49,22 @@ SEND_BUFFER_LIMIT = 1024 * 1024  # per client, beyond the kernel's socket buffer
 HIGH_WATER = 64 * 1024  # speed max: wait for a client above this (backpressure)
 
 
+class _ClosedSink:
+    """What a closed server's player delivers to: nothing (the player task is cancelled)."""
+
+    async def deliver(self, played: PlayedFrame) -> None:
+        return None
+
+    def playback_started(self, event: Event) -> None:
+        return None
+
+    def playback_stopped(self, event: Event) -> None:
+        return None
+
+
+_CLOSED = _ClosedSink()
+
+
 class ReplayServer:
     def __init__(
         self,
@@ -116,6 +132,21 @@ class ReplayServer:
         if self._server is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._server.wait_closed(), 1.0)
+        self._release()
+
+    def _release(self) -> None:
+        """Break the reference cycles of a closed server (server -> player -> sink = server;
+        server -> asyncio Server -> connection callback = server) so reference counting frees
+        it, and its take (tens of MB for a long one), at once. Without this only a full cyclic
+        GC frees it, and never one built before a `gc.freeze()` (as `LiveApp.start` does):
+        every restart of the RT server kept a whole take alive (issue 11's long-run growth)."""
+        self._server = None
+        self._play_task = None
+        self._handlers.clear()
+        self.clients.clear()
+        self.master = None
+        self.player.sink = _CLOSED
+        self.player.latest = None
 
     async def __aenter__(self) -> Self:
         await self.start()

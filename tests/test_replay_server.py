@@ -714,3 +714,32 @@ def test_stream_request_frequency_and_divisor_selection():
     d3 = StreamRequest(comps, "divisor", 3)
     assert [i for i in range(10) if d3.wants(i, 100.0)] == [0, 3, 6, 9]
     assert all(StreamRequest(comps).wants(i, 100.0) for i in range(10))
+
+
+async def test_closed_server_and_its_take_are_freed_by_refcount_alone():
+    """A restarted RT server must not keep the old take alive: after close() nothing but
+    reference counting is needed (the cyclic GC is off here, as it effectively is for
+    objects built before LiveApp's gc.freeze()). Before the fix server <-> player and
+    server <-> asyncio Server cycles kept every closed server and its take."""
+    import gc
+    import weakref
+
+    gc.collect()
+    gc.disable()
+    try:
+        take = ReplayTake.from_recording(mixed_recording(30))
+        srv = ReplayServer(take, port=0, speed=None, loop=True)
+        await srv.start()
+        c = await RawClient.connect(srv.port)
+        await c.packet()
+        c.send("streamframes allframes 3d")
+        await c.until(PacketType.DATA)
+        await srv.close()
+        await c.close()
+        await asyncio.sleep(0.05)  # let the connection callbacks finish
+        dead_srv, dead_take = weakref.ref(srv), weakref.ref(take)
+        del srv, take
+        assert dead_srv() is None, "closed ReplayServer still referenced (a reference cycle)"
+        assert dead_take() is None, "closed ReplayServer's take still referenced"
+    finally:
+        gc.enable()
