@@ -87,13 +87,13 @@ def make_pipeline(ms, rate, ckpt, calibration, *, extraneous=True, label_params=
     return Pipeline(stages)
 
 
-def run_take(name, rec, point_label, pipe, ms) -> dict:
+def run_take(name, rec, point_label, pipe, ms, build_s: float = 0.0) -> dict:
     a = label_recording(rec, pipe, ms, keep_positions=False)
     truth = np.asarray(point_label)[a.point]
     s = score(a.frame, a.point, a.label, truth, label_names=ms.labels)
     t = pipe.timing_summary()
     lab_t = next((v for k, v in t.items() if "label_lstm" in k), {})
-    return {"name": name, "scores": s, "fps": a.fps, "n_frames": a.n_frames, "label_ms": lab_t}
+    return {"name": name, "scores": s, "fps": a.fps, "n_frames": a.n_frames, "label_ms": lab_t, "build_s": build_s}
 
 
 def fmt(r) -> str:
@@ -103,6 +103,7 @@ def fmt(r) -> str:
         f"P {100 * s.precision:6.2f}%  R {100 * s.recall:6.2f}%  first-correct med {s.frames_to_first_correct_median:4.1f} "
         f"p95 {s.frames_to_first_correct_p95:5.1f}  never {s.tracklets_never_correct:3d}/{s.n_marker_tracklets:<4d} "
         f"changes/1k {s.label_changes_per_1000:5.2f}  {r['fps']:6.0f} fps"
+        + (f"  (calibration {r['build_s']:.0f} s)" if r.get("build_s", 0) >= 1 else "")
     )
 
 
@@ -144,12 +145,13 @@ def real_cases(ms):
     yield "isb_200hz", isb_cal, take.raw, take.truth.point_label
 
 
-def cost(ms, ckpt) -> str:
-    """label_lstm alone per frame: 21 markers + ~30 noise points at 100 Hz (oracle pelvis)."""
+def cost(ms, ckpt, seconds: float = 10.0) -> str:
+    """label_lstm alone per frame: 21 markers + ~30 noise points at 100 Hz (oracle pelvis),
+    on a take of `seconds` (front crawl, turn, backstroke in 4:2:4), the first second left out."""
     from qtm_live.labeller.dataset import add_clutter, from_synth
     from qtm_live.synth import generate_take
 
-    take = from_synth(generate_take(["front_crawl", "turn", "backstroke"], [4, 2, 4], 4242), ms)
+    take = from_synth(generate_take(["front_crawl", "turn", "backstroke"], [0.4 * seconds, 0.2 * seconds, 0.4 * seconds], 4242), ms)
     take = add_clutter(take, np.random.default_rng(1), noise_points=30.0, ghost_rate=10.0)
     ctx = StageContext(markerset=ms, rate=100.0, extras={"checkpoint": ckpt})
     stage = build_stage("label_lstm", {}, ctx)
@@ -192,19 +194,25 @@ def main() -> int:
     print(f"checkpoint: {args.checkpoint or 'default'}  {ckpt.record.get('command', '')}")
     print(f"pipeline (configs/pipeline.yaml up to publishing): {' '.join(n for n, _ in pipeline_entries())}")
 
+    t_start = time.perf_counter()
+    print(f"mode: {'quick (3 held-out takes, cost on 6 s)' if args.quick else 'full (every held-out take, cost on 10 s)'}"
+          f"{', no ablations' if args.no_ablations else ''}")
+
     def run_set(title, ck, extraneous=True, calibrated=True, heldout=True, real=True):
         print(f"\n== {title}")
         res_h, res_r = [], []
         if heldout and not args.skip_heldout:
+            t_h = time.perf_counter()
             for name, raw, pl in heldout_takes(args.quick):
                 r = run_take(name, raw, pl, make_pipeline(ms, raw.rate, ck, None, extraneous=extraneous), ms)
                 print(fmt(r), flush=True)
                 res_h.append(r)
-            print(overall(res_h))
+            print(overall(res_h) + f"  ({time.perf_counter() - t_h:.0f} s)")
         if real:
             for name, cal, raw, pl in real_cases(ms):
-                r = run_take(name + ("" if calibrated else " (no cal)"), raw, pl,
-                             make_pipeline(ms, raw.rate, ck, cal if calibrated else None, extraneous=extraneous), ms)
+                t_build = time.perf_counter()
+                pipe = make_pipeline(ms, raw.rate, ck, cal if calibrated else None, extraneous=extraneous)
+                r = run_take(name + ("" if calibrated else " (no cal)"), raw, pl, pipe, ms, time.perf_counter() - t_build)
                 print(fmt(r), flush=True)
                 res_r.append(r)
         return res_h, res_r
@@ -215,7 +223,9 @@ def main() -> int:
         run_set("ablation: without calibration", ckpt, calibrated=False, heldout=False)
         if args.checkpoint3:
             run_set("ablation: 3-input checkpoint", load_checkpoint(args.checkpoint3))
-    print("\n" + cost(ms, ckpt))
+    t_c = time.perf_counter()
+    print("\n" + cost(ms, ckpt, 6.0 if args.quick else 10.0) + f"  ({time.perf_counter() - t_c:.0f} s)")
+    print(f"bench_labeller: {'quick' if args.quick else 'full'} mode, {time.perf_counter() - t_start:.0f} s")
     return 0
 
 

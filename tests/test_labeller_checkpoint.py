@@ -71,3 +71,30 @@ def test_training_learns_and_is_deterministic_under_a_seed():
     assert a.history[-1]["val_acc"] > 0.8
     for k, v in a.net.state_dict().items():
         assert torch.equal(v, b.net.state_dict()[k])
+
+
+def test_staggered_states_equal_the_window_since_their_restart():
+    """Over several windows, with tracks of different ages stepped together (some younger than
+    half a window, whose second state is not stepped), each output equals running the network
+    on the frames since the restart of the state it is read from."""
+    torch.manual_seed(1)
+    w = 8
+    cfg = ModelConfig(n_inputs=4, n_classes=3, hidden=5, layers=2, dropout=0.0, fc=4, k=1, window=w)
+    net = LabellerNet(cfg).eval()
+    births = {7: 0, 8: 3, 9: 11}  # track key -> first step
+    t_len = 30
+    x = {k: torch.randn(1, t_len, 4) for k in births}
+    inc = IncrementalLSTM(net)
+    half = w // 2
+    for t in range(t_len):
+        keys = np.array([k for k, b in births.items() if t >= b])
+        out = inc.step(keys, np.concatenate([x[k][0, t : t + 1].numpy() for k in keys]))
+        for j, k in enumerate(keys):
+            a = t - births[k]
+            age0 = a % w
+            age1 = (a - half) % w if a >= half else -1
+            start = a - max(age0, age1)
+            with torch.no_grad():
+                logits, _ = net(x[k][:, births[k] + start : t + 1])
+            ref = torch.softmax(logits[0, -1], dim=-1).numpy()
+            np.testing.assert_allclose(out[j], ref, atol=1e-5, err_msg=f"track {k} step {t}")

@@ -100,9 +100,10 @@ class IncrementalLSTM:
         sd = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}
         self._w = []
         for layer in range(self.cfg.layers):
-            w = np.concatenate([sd[f"lstm.weight_ih_l{layer}"].T, sd[f"lstm.weight_hh_l{layer}"].T], axis=0)
+            wi = np.ascontiguousarray(sd[f"lstm.weight_ih_l{layer}"].T)
+            wh = np.ascontiguousarray(sd[f"lstm.weight_hh_l{layer}"].T)
             b = sd[f"lstm.bias_ih_l{layer}"] + sd[f"lstm.bias_hh_l{layer}"]
-            self._w.append((np.ascontiguousarray(w), b))
+            self._w.append((wi, wh, b))
         self._head = (sd["head.0.weight"].T.copy(), sd["head.0.bias"], sd["head.2.weight"].T.copy(), sd["head.2.bias"])
         self.reset()
 
@@ -126,7 +127,14 @@ class IncrementalLSTM:
         self.slots.release(keys)
 
     def step(self, keys: np.ndarray, feats: np.ndarray) -> np.ndarray:
-        """Advance the state of every track in `keys` by one frame; (n, C) probabilities."""
+        """Advance the state of every track in `keys` by one frame; (n, C) probabilities.
+
+        Work is spent only where it counts: the first layer's input product x W_ih is made
+        once per track (both staggered states read the same input), and a track's second
+        state is stepped only from the age at which it starts (half a window): before that
+        it is never read and is reset at that age anyway, and most tracks of a noisy stream
+        (flickering noise points, ghosts) die younger than that.
+        """
         n = len(keys)
         cfg = self.cfg
         hid = cfg.hidden
@@ -137,44 +145,56 @@ class IncrementalLSTM:
         self.age[rows[new]] = 0
         a = self.age[rows]
         half = self.window // 2
-        h0 = self.h[:, rows]  # (layers, n, 2, hidden), a copy
-        c0 = self.c[:, rows]
+        live1 = np.flatnonzero(a >= half)  # tracks whose second state is stepped
+        r1 = rows[live1]
+        m = len(live1)
         # restart each of the two staggered states every `window` steps, half a window apart
         z0 = new | ((a % self.window) == 0)
-        z1 = new | (((a - half) % self.window == 0) & (a >= half))
-        h0[:, z0, 0] = 0
-        c0[:, z0, 0] = 0
-        h0[:, z1, 1] = 0
-        c0[:, z1, 1] = 0
-        x = np.repeat(np.asarray(feats, dtype=np.float32), 2, axis=0)  # (2n, F)
-        h0 = h0.reshape(cfg.layers, 2 * n, hid)
-        c0 = c0.reshape(cfg.layers, 2 * n, hid)
-        h1 = np.empty_like(h0)
-        c1 = np.empty_like(c0)
-        inp = x
-        for layer, (w, b) in enumerate(self._w):
-            g = _mm(np.concatenate([inp, h0[layer]], axis=1), w)
-            g += b
-            # gates in place (elementwise, the same arithmetic as one call per gate): i and f
-            # are adjacent columns, so one sigmoid covers both
+        z1 = ((a[live1] - half) % self.window) == 0
+        x = np.asarray(feats, dtype=np.float32)
+        inp = None  # layer input per stepped state row: (n + m, F); None = `x` shared
+        for layer, (wi, wh, b) in enumerate(self._w):
+            hprev = np.empty((n + m, hid), dtype=np.float32)
+            cprev = np.empty((n + m, hid), dtype=np.float32)
+            hprev[:n] = self.h[layer, rows, 0]
+            cprev[:n] = self.c[layer, rows, 0]
+            hprev[n:] = self.h[layer, r1, 1]
+            cprev[n:] = self.c[layer, r1, 1]
+            hprev[:n][z0] = 0.0
+            cprev[:n][z0] = 0.0
+            hprev[n:][z1] = 0.0
+            cprev[n:][z1] = 0.0
+            g = _mm(hprev, wh)
+            if inp is None:
+                xg = _mm(x, wi)
+                xg += b
+                g[:n] += xg
+                g[n:] += xg[live1]
+            else:
+                g += _mm(inp, wi)
+                g += b
+            # gates in place (elementwise): i and f are adjacent columns, one sigmoid for both
             i_f = g[:, : 2 * hid]
             gg = g[:, 2 * hid : 3 * hid]
             o = g[:, 3 * hid :]
             _sigmoid_inplace(i_f)
             np.tanh(gg, out=gg)
             _sigmoid_inplace(o)
-            cl = c1[layer]
-            np.multiply(i_f[:, hid:], c0[layer], out=cl)
+            cl = i_f[:, hid:] * cprev
             cl += i_f[:, :hid] * gg
-            np.multiply(o, np.tanh(cl), out=h1[layer])
-            inp = h1[layer]
-        self.h[:, rows] = h1.reshape(cfg.layers, n, 2, hid)
-        self.c[:, rows] = c1.reshape(cfg.layers, n, 2, hid)
+            hl = np.tanh(cl)
+            hl *= o
+            self.h[layer, rows, 0] = hl[:n]
+            self.c[layer, rows, 0] = cl[:n]
+            self.h[layer, r1, 1] = hl[n:]
+            self.c[layer, r1, 1] = cl[n:]
+            inp = hl
         age0 = a % self.window
-        age1 = np.where(a >= half, (a - half) % self.window, -1)
-        use_old = (age1 > age0).astype(np.int64)
+        age1 = (a[live1] - half) % self.window
         self.age[rows] = a + 1
-        out = inp.reshape(n, 2, hid)[np.arange(n), use_old]
+        out = inp[:n].copy()
+        old = age1 > age0[live1]  # the second state has the longer history: read it
+        out[live1[old]] = inp[n:][old]
         w1, b1, w2, b2 = self._head
         logits = _mm(np.maximum(_mm(out, w1) + b1, 0.0), w2) + b2
         logits -= logits.max(axis=1, keepdims=True)

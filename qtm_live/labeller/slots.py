@@ -17,19 +17,27 @@ class Slots:
         self.capacity = capacity
 
     def rows(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Row per key (new keys get a free row) and a mask of the keys that are new."""
-        out = np.empty(len(keys), dtype=np.int64)
-        new = np.zeros(len(keys), dtype=bool)
+        """Row per key (new keys get a free row) and a mask of the keys that are new.
+
+        Known keys are looked up in one list comprehension (the common case: most tracks of
+        a frame were there the frame before); only new keys take the slower path."""
+        kl = keys.tolist()
         get = self.row.get
-        for i, k in enumerate(keys.tolist()):
-            r = get(k)
-            if r is None:
-                if not self.free:
-                    self._grow()
-                r = self.free.pop()
-                self.row[k] = r
-                new[i] = True
-            out[i] = r
+        found = [get(k, -1) for k in kl]
+        out = np.array(found, dtype=np.int64)
+        new = out < 0
+        if new.any():
+            for i in np.flatnonzero(new).tolist():
+                k = kl[i]
+                r = get(k)  # a key given twice in one call gets one row
+                if r is None:
+                    if not self.free:
+                        self._grow()
+                    r = self.free.pop()
+                    self.row[k] = r
+                else:
+                    new[i] = False
+                out[i] = r
         return out, new
 
     def lookup(self, keys: np.ndarray) -> np.ndarray:
