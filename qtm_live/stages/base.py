@@ -48,6 +48,7 @@ class Stage(ABC):
     def __init__(self, params: StageParams | None = None, *, context: StageContext | None = None):
         self.params = params if params is not None else self.Params()
         self.context = context if context is not None else StageContext()
+        self._stream_last: int | None = None
         self.reset()
 
     @abstractmethod
@@ -57,6 +58,15 @@ class Stage(ABC):
     @abstractmethod
     def step(self, frame: Frame) -> Frame:
         """Process one frame (never mutate it) and return the frame for the next stage."""
+
+    def restart_on_rewind(self, number: int) -> None:
+        """Reset when frame `number` does not follow the last one this stage saw: numbers going
+        backwards mean a new stream (a replay looped, QTM started a new take), and state from
+        the old one must not leak into it. (After an outside reset() the stale number can only
+        cause one more reset of an already fresh stage.)"""
+        if self._stream_last is not None and number <= self._stream_last:
+            self.reset()
+        self._stream_last = number
 
     def on_rate_change(self, rate: float) -> None:
         """The source's frame rate changed (new take): default is to start over."""

@@ -54,7 +54,7 @@ class CleanMotion(Stage):
         # of measurement jitter grow with rate^k (k = 1, 2, 3), so at 200 Hz single-frame
         # jerk of a still marker would already reach the floors.
         self._stride = max(1, round(rate / 100.0))
-        self.table = TrajectoryTable(history=3 * self._stride + 1, evict_after=max(1, int(p.forget_after_s * rate)))
+        self.table = TrajectoryTable.forgetting_after(p.forget_after_s, rate, history=3 * self._stride + 1)
         self.table.add_column("sums", np.float64, (3,), 0.0)
         self.table.add_column("counts", np.int64, (3,), 0)
         self.table.add_column("abnormal", np.bool_, (), False)
@@ -64,13 +64,10 @@ class CleanMotion(Stage):
         inv = rate / self._stride  # 1 / dt of the differences
         self._scales = np.array([inv, inv**2, inv**3])
         self._need = np.array([1, 2, 3]) * self._stride + 1  # consecutive samples each needs
-        self._last_number: int | None = None
 
     def step(self, frame: Frame) -> Frame:
         n_now = frame.number
-        if self._last_number is not None and n_now <= self._last_number:
-            self.reset()
-        self._last_number = n_now
+        self.restart_on_rewind(n_now)
         idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         if idx.size == 0:
             return frame

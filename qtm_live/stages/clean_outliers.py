@@ -43,8 +43,7 @@ class CleanOutliers(Stage):
 
     def reset(self) -> None:
         p: CleanOutliersParams = self.params  # type: ignore[assignment]
-        self.table = TrajectoryTable(history=1, evict_after=max(1, int(p.forget_after_s * self.context.rate)))
-        self._last_number: int | None = None
+        self.table = TrajectoryTable.forgetting_after(p.forget_after_s, self.context.rate)
 
     def _reference(self, pos: np.ndarray, age: np.ndarray) -> np.ndarray:
         p: CleanOutliersParams = self.params  # type: ignore[assignment]
@@ -59,9 +58,7 @@ class CleanOutliers(Stage):
 
     def step(self, frame: Frame) -> Frame:
         p: CleanOutliersParams = self.params  # type: ignore[assignment]
-        if self._last_number is not None and frame.number <= self._last_number:
-            self.reset()
-        self._last_number = frame.number
+        self.restart_on_rewind(frame.number)
         idx = frame.usable.nonzero()[0]
         if idx.size == 0:
             return frame

@@ -27,13 +27,10 @@ class CleanOverlap(Stage):
 
     def reset(self) -> None:
         p: CleanOverlapParams = self.params  # type: ignore[assignment]
-        self.table = TrajectoryTable(history=1, evict_after=max(1, int(p.forget_after_s * self.context.rate)))
-        self._last_number: int | None = None
+        self.table = TrajectoryTable.forgetting_after(p.forget_after_s, self.context.rate)
 
     def step(self, frame: Frame) -> Frame:
-        if self._last_number is not None and frame.number <= self._last_number:
-            self.reset()  # a new stream: numbers went backwards
-        self._last_number = frame.number
+        self.restart_on_rewind(frame.number)
         usable = frame.usable.nonzero()[0]
         ids = frame.ids[usable]
         has_id = ids >= 0

@@ -63,20 +63,17 @@ class CleanStatic(Stage):
     def reset(self) -> None:
         p: CleanStaticParams = self.params  # type: ignore[assignment]
         rate = self.context.rate
-        self.table = TrajectoryTable(history=1, evict_after=max(1, int(p.forget_after_s * rate)))
+        self.table = TrajectoryTable.forgetting_after(p.forget_after_s, rate)
         self.table.add_column("anchor", np.float32, (3,), np.nan)
         self.table.add_column("still_since", np.int64, (), 0)
         self.table.add_column("static", np.bool_, (), False)
         self._static_frames = max(1, round(p.static_s * rate))
         self._long_frames = max(1, round(p.long_static_s * rate))
-        self._last_number: int | None = None
 
     def step(self, frame: Frame) -> Frame:
         p: CleanStaticParams = self.params  # type: ignore[assignment]
         n_now = frame.number
-        if self._last_number is not None and n_now <= self._last_number:
-            self.reset()
-        self._last_number = n_now
+        self.restart_on_rewind(n_now)
         idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         if idx.size == 0:
             return frame

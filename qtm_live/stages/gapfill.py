@@ -49,13 +49,10 @@ class GapFill(Stage):
             for a in members:
                 for b in members:
                     self.neighbours[a, b] = a != b
-        self._last_number: int | None = None
 
     def step(self, frame: Frame) -> Frame:
         n = frame.number
-        if self._last_number is not None and n <= self._last_number:
-            self.reset()
-        self._last_number = n
+        self.restart_on_rewind(n)
         m = self.m
         sel = (frame.usable & (frame.labels >= 0) & (frame.labels < m) & (frame.status == Status.MEASURED)).nonzero()[0]
         labs = frame.labels[sel].astype(np.int64)

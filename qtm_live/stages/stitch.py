@@ -136,7 +136,6 @@ class Stitch(Stage):
         self._active_tracks = np.zeros(0, np.int64)
         self._prev: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None  # number, tracks, labels, pos
         self._joined: dict[int, Track] = {}  # tracks with a join that may still be revised
-        self._last_number: int | None = None
 
     # -- helpers -------------------------------------------------------------------------
     def _labels_now(self, frame: Frame, idx: np.ndarray, tracks: np.ndarray) -> np.ndarray:
@@ -249,9 +248,7 @@ class Stitch(Stage):
     # -- the step ------------------------------------------------------------------------
     def step(self, frame: Frame) -> Frame:
         n = frame.number
-        if self._last_number is not None and n <= self._last_number:
-            self.reset()
-        self._last_number = n
+        self.restart_on_rewind(n)
         store, table = self.store, self.store.table
         idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         ids = frame.ids[idx]

@@ -49,6 +49,12 @@ class TrajectoryTable:
         self.add_column("hist", np.float32, (self.history, 3), np.nan)
         self.add_column("hist_frame", np.int64, (self.history,), _NO_FRAME)
 
+    @classmethod
+    def forgetting_after(cls, seconds: float, rate: float, history: int = 1) -> TrajectoryTable:
+        """A table that drops a trajectory unseen for `seconds` at `rate` Hz (the cleaning
+        stages' `forget_after_s`)."""
+        return cls(history=history, evict_after=max(1, int(seconds * rate)))
+
     # -- columns ---------------------------------------------------------------------
     def add_column(self, name: str, dtype: Any, tail: tuple[int, ...], fill: Any) -> None:
         self._specs[name] = (dtype, tail, fill)
