@@ -64,3 +64,26 @@ def test_procrustes_fill_assigns_the_point_where_the_missing_marker_should_be():
     pos2[s] += [0, 0, 200]  # off the circle of points with the right distances to both waists
     out2, filled2 = procrustes_fill(pos2, labels, cand, segs, ref, mean, sd)
     assert out2[s] == -1 and not filled2
+
+
+def test_vectorised_screen_gives_the_same_labels_as_the_pair_loop():
+    from qtm_live.labeller.postprocess import segment_pairs, violation_table
+
+    ms, ref, mean, sd, segs = _setup()
+    table = violation_table(mean, sd, 3.0, 10.0)
+    pairs = segment_pairs(segs, table)
+    rng = np.random.default_rng(7)
+    changed = 0
+    for trial in range(200):
+        n = ms.n_markers + 6
+        pos = np.concatenate([ref, rng.uniform(-800, 800, (6, 3))]).astype(np.float32)
+        pos[: ms.n_markers] += rng.normal(0, rng.choice([1.0, 15.0]), (ms.n_markers, 3)).astype(np.float32)
+        labels = np.full(n, -1, dtype=np.int64)
+        perm = rng.permutation(n)[: rng.integers(5, ms.n_markers + 1)]
+        labels[perm] = rng.permutation(ms.n_markers)[: len(perm)] if trial % 2 else np.where(perm < ms.n_markers, perm, -1)
+        conf = rng.random(n).astype(np.float32)
+        slow = rigid_check(pos, labels, conf, segs, mean, sd, table=table)
+        fast = rigid_check(pos, labels, conf, segs, mean, sd, table=table, pairs=pairs)
+        np.testing.assert_array_equal(fast, slow)
+        changed += int((slow != labels).any())
+    assert changed > 20  # the screen met frames with violations, not only clean ones

@@ -45,6 +45,26 @@ def violation_table(mean: np.ndarray, sd: np.ndarray, k_sd: float, floor_mm: flo
     return mean.tolist(), lim.tolist()
 
 
+def segment_pairs(segments: list[list[int]], table) -> tuple[np.ndarray, ...] | None:
+    """Every marker pair within a segment as arrays, for `rigid_check`'s vectorised screen:
+    (a, b, mean, limit, segment index). Built once per stage from `violation_table`'s output."""
+    if table is None:
+        return None
+    mean_l, lim_l = table
+    a, b, seg = [], [], []
+    for si, members in enumerate(segments):
+        for i, x in enumerate(members):
+            for y in members[i + 1 :]:
+                a.append(x)
+                b.append(y)
+                seg.append(si)
+    a_ = np.asarray(a, dtype=np.int64)
+    b_ = np.asarray(b, dtype=np.int64)
+    mean = np.asarray([mean_l[x][y] for x, y in zip(a, b)], dtype=np.float64)
+    lim = np.asarray([lim_l[x][y] for x, y in zip(a, b)], dtype=np.float64)
+    return a_, b_, mean, lim, np.asarray(seg, dtype=np.int64)
+
+
 def _pair_violates(table, d: float, a: int, b: int, mean, sd, k_sd: float, floor_mm: float) -> bool:
     if table is None:
         return _violates(d, mean[a, b], sd[a, b], k_sd, floor_mm)
@@ -63,16 +83,31 @@ def rigid_check(
     k_sd: float = 3.0,
     floor_mm: float = 10.0,
     table=None,
+    pairs=None,
 ) -> np.ndarray:
     """A copy of `labels` with the labels that break their segment's geometry removed.
 
     `table`: `violation_table(mean, sd, k_sd, floor_mm)` when the caller keeps one (it is the
-    same every frame); built here otherwise."""
+    same every frame); built here otherwise. `pairs`: `segment_pairs(segments, table)`, a
+    vectorised screen of every labelled pair at once, so only segments with a violation run
+    the per-pair loop (most frames have none)."""
     labels = labels.copy()
     where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
     if table is None:
         table = violation_table(mean, sd, k_sd, floor_mm)
-    for members in segments:
+    check = range(len(segments))
+    if pairs is not None:
+        pa, pb, pmean, plim, pseg = pairs
+        pt = np.full(len(mean), -1, dtype=np.int64)
+        lab = np.flatnonzero(labels >= 0)
+        pt[labels[lab]] = lab
+        both = (pt[pa] >= 0) & (pt[pb] >= 0)
+        diff = pos[pt[pa[both]]] - pos[pt[pb[both]]]
+        d = np.sqrt(np.einsum("ij,ij->i", diff, diff)).astype(np.float64)
+        bad = np.abs(d - pmean[both]) > plim[both]
+        check = np.unique(pseg[both][bad]).tolist()
+    for si in check:
+        members = segments[si]
         if len(members) < 2:
             continue
         present = [m for m in members if m in where]

@@ -39,7 +39,12 @@ from qtm_live.labeller.features import (
     frame_features,
 )
 from qtm_live.labeller.model import IncrementalLSTM
-from qtm_live.labeller.postprocess import procrustes_fill, rigid_check, violation_table
+from qtm_live.labeller.postprocess import (
+    procrustes_fill,
+    rigid_check,
+    segment_pairs,
+    violation_table,
+)
 from qtm_live.labeller.slots import Slots
 from qtm_live.session import Revision
 from qtm_live.stages.base import Stage, StageParams, register_stage
@@ -110,6 +115,7 @@ class LabelLstm(Stage):
         self._ckpt = ckpt
         # the rigid-check limits per marker pair, built once (the same every frame)
         self._table = violation_table(self._mean, self._sd, p.rigid_k_sd, p.rigid_floor_mm)
+        self._pairs = segment_pairs(self._segments, self._table)
         idx = ms.index
         self._pelvis_labels = [idx["SPINE"], idx["LWAIST"], idx["RWAIST"]]
 
@@ -217,7 +223,7 @@ class LabelLstm(Stage):
         if p.rigid_check:
             labels = rigid_check(
                 frame.positions, labels, conf, self._segments, self._mean, self._sd, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm,
-                table=self._table,
+                table=self._table, pairs=self._pairs,
             )
             conf[labels < 0] = 0.0
         not_marker = np.zeros(frame.n, dtype=bool)
