@@ -37,7 +37,7 @@ import argparse
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -151,19 +151,33 @@ class CleanCounts:
     unlabelled: int = 0  # marker samples clean left unlabelled (train as "not a marker")
     reconstructed: int = 0  # samples clean reconstructed (not raw: not in either training set)
     seconds: float = 0.0
+    unlabelled_by_marker: dict[str, int] = field(default_factory=dict)
+    unlabelled_by_take: dict[str, int] = field(default_factory=dict)
+    unlabelled_runs: list[int] = field(default_factory=list)  # length of each unlabelled stretch, frames
 
-    def add(self, truth: np.ndarray, ours: np.ndarray, present: np.ndarray, n_rec: int) -> None:
+    def add(self, truth: np.ndarray, ours: np.ndarray, present: np.ndarray, n_rec: int,
+            take: str = "", labels: list[str] | None = None) -> None:
         mk = present & (truth >= 0)
         self.marker_samples += int(mk.sum())
         self.labelled += int((present & (ours >= 0)).sum())
         self.wrong_marker += int((mk & (ours >= 0) & (ours != truth)).sum())
         self.noise_as_marker += int((present & (truth < 0) & (ours >= 0)).sum())
-        self.unlabelled += int((mk & (ours < 0)).sum())
+        miss = mk & (ours < 0)
+        self.unlabelled += int(miss.sum())
         self.reconstructed += n_rec
+        if miss.any():
+            self.unlabelled_by_take[take] = self.unlabelled_by_take.get(take, 0) + int(miss.sum())
+            for m in np.unique(truth[miss]):
+                name = labels[m] if labels else str(m)
+                self.unlabelled_by_marker[name] = self.unlabelled_by_marker.get(name, 0) + int((truth[miss] == m).sum())
+            for p in np.flatnonzero(miss.any(axis=0)):
+                d = np.diff(np.concatenate([[0], miss[:, p].astype(np.int8), [0]]))
+                self.unlabelled_runs += list(np.flatnonzero(d == -1) - np.flatnonzero(d == 1))
 
     def lines(self) -> list[str]:
         pc = lambda n: 100.0 * n / max(1, self.marker_samples)
-        return [
+        top = lambda d: ", ".join(f"{k} {v}" for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:8])
+        out = [
             (f"clean on the training takes ({self.seconds:.0f} s): {self.marker_samples} raw marker samples by "
              f"truth; clean labelled {self.labelled} samples as markers"),
             (f"  wrong marker {self.wrong_marker} ({pc(self.wrong_marker):.3f}%), noise labelled as a marker "
@@ -171,6 +185,15 @@ class CleanCounts:
              f"{self.unlabelled} ({pc(self.unlabelled):.3f}%, they train as 'not a marker'); "
              f"{self.reconstructed} reconstructed samples (not raw, in neither training set)"),
         ]
+        if self.unlabelled:
+            runs = np.asarray(self.unlabelled_runs)
+            out += [
+                f"  unlabelled by marker: {top(self.unlabelled_by_marker)}",
+                f"  unlabelled by take ({len(self.unlabelled_by_take)} takes): {top(self.unlabelled_by_take)}",
+                (f"  unlabelled stretches: {len(runs)}, median {np.median(runs):.0f} frames, longest {runs.max()}, "
+                 f"{int((runs >= 50).sum())} of >= 50 frames hold {int(runs[runs >= 50].sum())} samples"),
+            ]
+        return out
 
 
 def prepare(recipe: Recipe, ms, log=print) -> tuple[dict[str, list[ArmTake]], CleanCounts, list[str]]:
@@ -195,7 +218,7 @@ def prepare(recipe: Recipe, ms, log=print) -> tuple[dict[str, list[ArmTake]], Cl
         res = label_take(raw, ms, pelvis_owner=po, pelvis_source=src)
         ours = np.where(present, res.sample_labels.astype(np.int64), -1)
         n_rec = int((~np.isnan(res.labelling.reconstructed[..., 0]) & (res.labelling.owner < 0)).sum())
-        counts.add(truth, ours, present, n_rec)
+        counts.add(truth, ours, present, n_rec, spec.name, list(ms.labels))
         if i % 2 == 1:
             # the recipe's clutter augmentation, on the raw take after labelling: its points are
             # not part of the take `clean` saw, and train as "not a marker" in both arms

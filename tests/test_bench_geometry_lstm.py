@@ -110,8 +110,10 @@ def test_clean_counts(bench):
     ours[:3, 2] = -1  # 3 unlabelled marker samples
     ours[:5, 22] = 5  # 5 noise samples labelled as a marker
     c = bench.CleanCounts()
-    c.add(truth, ours, present, 7)
+    c.add(truth, ours, present, 7, "t")
     assert (c.wrong_marker, c.unlabelled, c.noise_as_marker, c.reconstructed) == (2, 3, 5, 7)
     assert c.marker_samples == int((truth >= 0).sum())
     assert c.labelled == c.marker_samples - 3 + 5
-    assert "wrong marker 2" in "\n".join(c.lines())
+    assert c.unlabelled_by_marker == {"2": 3} and c.unlabelled_runs == [3]
+    text = "\n".join(c.lines())
+    assert "wrong marker 2" in text and "unlabelled by marker: 2 3" in text
