@@ -27,8 +27,9 @@ class Evidence:
         self.sum = np.zeros((self.slots.capacity, self.n_classes))
         self.weight = np.zeros(self.slots.capacity)
 
-    def add(self, keys: np.ndarray, prob: np.ndarray) -> None:
-        """Accumulate one frame's probabilities (n, C) for the tracks `keys`."""
+    def add(self, keys: np.ndarray, prob: np.ndarray) -> np.ndarray:
+        """Accumulate one frame's probabilities (n, C) for the tracks `keys`; returns their
+        rows (pass them to `mean_logp` for the same keys to skip a second lookup)."""
         rows, new = self.slots.rows(keys)
         if self.slots.capacity > len(self.weight):
             cap = self.slots.capacity
@@ -40,11 +41,14 @@ class Evidence:
         conf = prob.max(axis=1)
         self.sum[rows] = self.decay * self.sum[rows] + conf[:, None] * logp
         self.weight[rows] = self.decay * self.weight[rows] + conf
+        return rows
 
-    def mean_logp(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def mean_logp(self, keys: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(n, C) confidence-weighted mean log-probability and (n,) evidence weight.
-        A track with no evidence yet gets a flat row and weight 0."""
-        rows = self.slots.lookup(keys)
+        A track with no evidence yet gets a flat row and weight 0. `rows`: what `add`
+        returned for these same keys, if it was just called with them."""
+        if rows is None:
+            rows = self.slots.lookup(keys)
         out = np.full((len(keys), self.n_classes), np.log(1.0 / self.n_classes))
         w = np.zeros(len(keys))
         ok = rows >= 0

@@ -87,7 +87,7 @@ class IncrementalLSTM:
     """Per-track LSTM states, stepped once per frame for all present tracks together.
 
     States live in arrays with one row per track (`Slots`): h and c of shape
-    (layers, rows, 2, hidden) for the two staggered states, and the track's age in steps.
+    (2, layers, rows, hidden) for the two staggered states, and the track's age in steps.
     The step is plain numpy (one matrix product per layer, the same arithmetic as
     torch.nn.LSTM, gate order i, f, g, o): at tens of tracks, torch's per-call overhead
     costs more than the arithmetic.
@@ -111,16 +111,18 @@ class IncrementalLSTM:
         self.slots = Slots()
         cfg = self.cfg
         cap = self.slots.capacity
-        self.h = np.zeros((cfg.layers, cap, 2, cfg.hidden), dtype=np.float32)
+        # (state, layer, row, hidden): each state's rows of one layer are one contiguous
+        # 2-D array, so a frame's gather and scatter are plain row takes
+        self.h = np.zeros((2, cfg.layers, cap, cfg.hidden), dtype=np.float32)
         self.c = np.zeros_like(self.h)
         self.age = np.zeros(cap, dtype=np.int64)
 
     def _fit(self) -> None:
-        cap, n = self.slots.capacity, self.h.shape[1]
+        cap, n = self.slots.capacity, self.h.shape[2]
         if cap > n:
-            pad = np.zeros((self.cfg.layers, cap - n, 2, self.cfg.hidden), dtype=np.float32)
-            self.h = np.concatenate([self.h, pad], axis=1)
-            self.c = np.concatenate([self.c, pad], axis=1)
+            pad = np.zeros((2, self.cfg.layers, cap - n, self.cfg.hidden), dtype=np.float32)
+            self.h = np.concatenate([self.h, pad], axis=2)
+            self.c = np.concatenate([self.c, pad], axis=2)
             self.age = np.concatenate([self.age, np.zeros(cap - n, dtype=np.int64)])
 
     def forget(self, keys) -> None:
@@ -156,10 +158,11 @@ class IncrementalLSTM:
         for layer, (wi, wh, b) in enumerate(self._w):
             hprev = np.empty((n + m, hid), dtype=np.float32)
             cprev = np.empty((n + m, hid), dtype=np.float32)
-            hprev[:n] = self.h[layer, rows, 0]
-            cprev[:n] = self.c[layer, rows, 0]
-            hprev[n:] = self.h[layer, r1, 1]
-            cprev[n:] = self.c[layer, r1, 1]
+            h0, c0, h1, c1 = self.h[0, layer], self.c[0, layer], self.h[1, layer], self.c[1, layer]
+            np.take(h0, rows, axis=0, out=hprev[:n])
+            np.take(c0, rows, axis=0, out=cprev[:n])
+            np.take(h1, r1, axis=0, out=hprev[n:])
+            np.take(c1, r1, axis=0, out=cprev[n:])
             hprev[:n][z0] = 0.0
             cprev[:n][z0] = 0.0
             hprev[n:][z1] = 0.0
@@ -184,10 +187,10 @@ class IncrementalLSTM:
             cl += i_f[:, :hid] * gg
             hl = np.tanh(cl)
             hl *= o
-            self.h[layer, rows, 0] = hl[:n]
-            self.c[layer, rows, 0] = cl[:n]
-            self.h[layer, r1, 1] = hl[n:]
-            self.c[layer, r1, 1] = cl[n:]
+            h0[rows] = hl[:n]
+            c0[rows] = cl[:n]
+            h1[r1] = hl[n:]
+            c1[r1] = cl[n:]
             inp = hl
         age0 = a % self.window
         age1 = (a[live1] - half) % self.window

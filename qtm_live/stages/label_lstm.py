@@ -192,6 +192,7 @@ class LabelLstm(Stage):
         keys = keys_all[uidx]
         t, pinned_all = self._align(frame, uidx)
         stride = self._stride()
+        ev_rows = None
         if t is not None and (self._count - 1) % stride == 0:
             # step the LSTM on the training-rate grid (every other frame at 200 Hz): the
             # network's dynamics and the velocity features are those of 100 Hz
@@ -202,8 +203,8 @@ class LabelLstm(Stage):
             vel, acc = self._kin.update(keys, frame.positions[uidx], self._steps, stride / self.context.rate)
             feats = frame_features(pos, vel, acc, cfg.k, self._ckpt.normaliser, cfg.five_input)
             prob = self._lstm.step(keys, feats)
-            self._evidence.add(keys, prob)
-        mlp, w = self._evidence.mean_logp(keys)
+            ev_rows = self._evidence.add(keys, prob)
+        mlp, w = self._evidence.mean_logp(keys, ev_rows)
         rows, new = self._slots.rows(keys)
         if self._slots.capacity > len(self._label):
             grow = self._slots.capacity - len(self._label)
