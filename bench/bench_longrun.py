@@ -292,14 +292,28 @@ async def main_async(a) -> dict:
 
     rng = random.Random(a.seed)
     total = a.frames
+
     def in_loop(frame: int, frac: float) -> int:
         return (frame // loop_len) * loop_len + int(loop_len * frac)
 
-    # the two kills in two different loops between 30 % and 90 % of the run (two kills in one
-    # loop would time the second restart as the first one's recovery)
-    loops = [lp for lp in range(total // loop_len + 1) if 0.3 * total <= in_loop(lp * loop_len, KILL_AT) <= 0.9 * total]
-    kill_at = sorted(in_loop(lp * loop_len, KILL_AT) for lp in rng.sample(loops, 2))
-    stall_at, abort_at = in_loop(int(total * 0.15), STALL_AT), in_loop(int(total * 0.2), ABORT_AT)
+    def schedule(span: int) -> tuple[list[int], int, int]:
+        """Fault frames for a run of `span` frames: the two kills in two different loops
+        between 30 % and 90 % of it (two in one loop would time the second restart as the
+        first one's recovery), the client faults at 15 % and 20 %."""
+        loops = [lp for lp in range(span // loop_len + 1) if 0.3 * span <= in_loop(lp * loop_len, KILL_AT) <= 0.9 * span]
+        if len(loops) < 2:
+            raise SystemExit(f"bench_longrun: {span} frames hold fewer than two loops of the {loop_len}-frame take "
+                             "for the two kills; use a shorter --take-s or more frames")
+        kills = sorted(in_loop(lp * loop_len, KILL_AT) for lp in rng.sample(loops, 2))
+        return kills, in_loop(int(span * 0.15), STALL_AT), in_loop(int(span * 0.2), ABORT_AT)
+
+    # With a wall-clock limit the run may end before `total` frames (a loaded machine): the
+    # faults are then scheduled, once the throughput is known, within the frames it will reach.
+    limit_s = a.max_wall_min * 60 if a.max_wall_min else None
+    estimate_at_s = min(180.0, 0.1 * limit_s) if limit_s else 0.0
+    kill_at, stall_at, abort_at = ([], total + 1, total + 1) if limit_s else schedule(total)
+    span = total
+    progress = open(a.progress, "a", buffering=1) if a.progress else None  # noqa: SIM115 - line by line
     faults: list[dict] = []
     trace = MemoryTrace(a.trace) if a.trace else None
     rss: list[tuple[float, float, int]] = []
@@ -315,10 +329,19 @@ async def main_async(a) -> dict:
         await asyncio.sleep(0.05)
         processed = app.runtime.frames_done
         now = time.monotonic()
+        if limit_s and not kill_at and now - t_start >= estimate_at_s and processed > 0:
+            span = min(total, int(processed / (now - t_start) * limit_s * 0.97))
+            kill_at, stall_at, abort_at = schedule(span)
+            if progress:
+                progress.write(f"# {processed} frames in {now - t_start:.0f} s: expecting {span} frames in the "
+                               f"{a.max_wall_min:g} min limit; kills at frames {kill_at}\n")
         if now >= next_sample:
             rss.append((now - t_start, rss_mb(), processed))
             py_held.append((sys.getallocatedblocks(), len(gc.get_objects())))
             next_sample += a.sample_s
+            if progress:
+                progress.write(f"t {rss[-1][0]:7.1f} s  rss {rss[-1][1]:7.1f} MB  frames {processed:7d}  "
+                               f"py blocks {py_held[-1][0]}  gc objects {py_held[-1][1]}  faults {len(faults)}\n")
         if stalled is None and processed >= stall_at:
             stalled = await stalled_client(url)
             faults.append({"fault": "websocket client stalls (never reads)", "t": now, "frame": processed})
@@ -346,6 +369,10 @@ async def main_async(a) -> dict:
             break  # a trace run ends after its second snapshot
         if processed >= total:
             break
+        if limit_s and now - t_start >= limit_s:
+            break  # the wall-clock limit: reported as such
+    if progress:
+        progress.close()
     await app.source.stop()
     await asyncio.gather(run_task, return_exceptions=True)
     wall = time.monotonic() - t_start
@@ -403,6 +430,12 @@ async def main_async(a) -> dict:
         return float(np.polyfit(part[:, 0] / 60.0, part[:, 1], 1)[0]) if len(part) >= 3 else float("nan")
 
     slope, slope_half = slope_from(0.2), slope_from(0.5)
+    # the steady state after every fault: from 30 s after the last restart to the end
+    last_fault_t = max((f["t"] for f in faults if f["fault"].startswith("RT source killed")), default=0.0)
+    slope_after_faults = slope_from(min(1.0, (last_fault_t + 30.0) / r[-1, 0])) if len(r) else float("nan")
+    frames_r = r[r[:, 0] >= 0.2 * r[-1, 0]] if len(r) else r
+    per_100k = (float(np.polyfit(frames_r[:, 2] / 1e5, frames_r[:, 1], 1)[0])
+                if len(frames_r) >= 3 and np.ptp(frames_r[:, 2]) > 0 else float("nan"))
 
     # -- accounting
     src = app.source
@@ -427,6 +460,9 @@ async def main_async(a) -> dict:
 
     return {
         "frames_processed": delivered,
+        "frames_asked": total,
+        "stopped_by_wall_limit": bool(limit_s) and delivered < total,
+        "frames_scheduled_for_faults": span,
         "wall_s": round(wall, 1),
         "setup_s": round(setup_s, 1),
         "waited_for_offline_s": round(waited_offline_s, 1),
@@ -436,6 +472,9 @@ async def main_async(a) -> dict:
         "python_blocks_and_gc_objects": py_held,
         "rss_slope_mb_per_min_after_warmup": slope,
         "rss_slope_mb_per_min_second_half": slope_half,
+        "rss_slope_mb_per_min_after_last_restart": slope_after_faults,
+        "rss_mb_per_100k_frames_after_warmup": per_100k,
+        "last_restart_at_s": round(last_fault_t, 1),
         "slope_meaningful": wall >= SLOPE_MIN_WALL_S,
         "rss_first_mb": float(r[0, 1]) if len(r) else None,
         "rss_last_mb": float(r[-1, 1]) if len(r) else None,
@@ -464,6 +503,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--config")
     ap.add_argument("--json")
+    ap.add_argument("--max-wall-min", type=float, help="stop after this many minutes even if short of --frames "
+                    "(faults are then placed within the frames the measured throughput will reach)")
+    ap.add_argument("--progress", help="append each RSS sample here as it is taken (a long run's evidence so far)")
     ap.add_argument("--trace", type=lambda v: tuple(float(x) * 60 for x in v.split(",")), metavar="MIN_A,MIN_B",
                     help="tracemalloc + gc type counts at these two minutes, the growth printed; ends the run")
     a = ap.parse_args(argv)
@@ -474,10 +516,16 @@ def main(argv=None) -> dict:
     res["total_s"] = round(time.monotonic() - t0, 1)
     print(f"long run: {res['frames_processed']} frames in {res['wall_s']} s ({res['frames_per_s']} frames/s), "
           f"pipeline: {', '.join(res['pipeline'])}")
+    if res["stopped_by_wall_limit"]:
+        print(f"  stopped by the {a.max_wall_min:g} min wall-clock limit after {res['frames_processed']} of "
+              f"{res['frames_asked']} frames ({res['frames_processed'] / 360_000:.2f} h of 100 Hz input)")
     print(f"  bench: {res['total_s']} s in all (set-up {res['setup_s']} s, waited {res['waited_for_offline_s']} s "
           f"for the offline reference)")
-    slopes = (f"slope after warm-up (first 20 %) {res['rss_slope_mb_per_min_after_warmup']:+.3f} MB/min, "
-              f"over the second half {res['rss_slope_mb_per_min_second_half']:+.3f} MB/min")
+    slopes = (f"slope after warm-up (first 20 %) {res['rss_slope_mb_per_min_after_warmup']:+.3f} MB/min "
+              f"({res['rss_mb_per_100k_frames_after_warmup']:+.2f} MB per 100k frames), "
+              f"over the second half {res['rss_slope_mb_per_min_second_half']:+.3f} MB/min, "
+              f"from 30 s after the last restart ({res['last_restart_at_s']:.0f} s) "
+              f"{res['rss_slope_mb_per_min_after_last_restart']:+.3f} MB/min")
     if not res["slope_meaningful"]:
         slopes = f"slope not meaningful under {SLOPE_MIN_WALL_S / 60:.0f} min of run (warm-up only: {slopes})"
     print(f"  memory: {res['rss_first_mb']:.0f} MB -> {res['rss_last_mb']:.0f} MB, {slopes} "
