@@ -83,3 +83,37 @@ def test_fine_tuning_is_deterministic_under_a_seed(shared_c3d):
     b = calibrate(tiny_checkpoint(), rec, MS, seed=4, **kw).net.state_dict()
     for k in a:
         assert torch.equal(a[k], b[k]), k
+
+
+def test_a_subjects_joint_triangles_join_the_checks_and_catch_a_calf_called_ankle(shared_c3d):
+    """The ISB subject's calibration shows knee-calf-ankle as quasi-rigid (SD ~4 mm), so the
+    stage checks and fills with it: a calf marker given the ankle's label (its distance to the
+    knee is the calf's, 266 mm, not the ankle's, 392 mm) loses the label."""
+    from qtm_live.labeller.dataset import labelled_clean, quasi_rigid_triangles, segment_statistics
+    from qtm_live.labeller.postprocess import rigid_check
+    from qtm_live.stages import catalog  # noqa: F401
+    from qtm_live.stages.base import StageContext, build_stage
+
+    rec = read_c3d(shared_c3d("qualisys_isb_200hz_swimmer21.c3d")).slice_frames(0, 170)
+    stats = segment_statistics([labelled_clean(rec, MS)], MS)
+    tris = quasi_rigid_triangles(MS, np.asarray(stats["sd"]), 8.0)
+    knee, calf, ankle = MS.index["RKNEE"], MS.index["RCALF"], MS.index["RANKLE"]
+    assert [knee, calf, ankle] in tris
+    # statistics that vary as much as a pooled set of statures give no joint triangle
+    assert quasi_rigid_triangles(MS, np.full((21, 21), 30.0), 8.0) == []
+    ctx = StageContext(markerset=MS, calibration=rec, extras={"checkpoint": tiny_checkpoint()})
+    stage = build_stage("label_lstm", {"calibration_finetune_s": 0}, ctx)
+    assert [knee, calf, ankle] in stage.joint_groups
+    pos = rec.select_points(MS.labels).positions[10].copy()
+    labels = np.arange(21)
+    labels[ankle] = -1  # the ankle marker is missing ...
+    pos[ankle] = np.nan
+    labels[calf] = ankle  # ... and the calf marker carries its label
+    conf = np.ones(21, np.float32)
+    out = rigid_check(pos, labels, conf, stage._rigid_groups, stage._mean, stage._sd, table=stage._table,
+                      pairs=stage._pairs)
+    assert out[calf] == -1
+    assert (out[np.arange(21) != calf] == labels[np.arange(21) != calf]).all()
+    # within the segments alone (the shank has only the calf and the ankle) nothing catches it
+    seg_only = rigid_check(pos, labels, conf, stage._segments, stage._mean, stage._sd)
+    assert seg_only[calf] == ankle

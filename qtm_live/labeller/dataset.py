@@ -317,23 +317,39 @@ def fit_normaliser(takes: list[LabelledTake], k: int) -> Normaliser:
     )
 
 
+def statistic_pairs(markerset) -> list[tuple[int, int]]:
+    """Marker pairs whose distance statistics are kept: every pair within a segment, and the
+    pairs of the marker set's triangles that join two segments (a joint marker and its
+    neighbour segment's markers, such as knee-calf-ankle: quasi-rigid for a marker at the
+    joint axis, which only a subject's calibration can tell; see `quasi_rigid_triangles`)."""
+    out = set()
+    for members in markerset.segment_members.values():
+        for i, a in enumerate(members):
+            for b in members[i + 1 :]:
+                out.add((min(a, b), max(a, b)))
+    for tri in markerset.triangles:
+        idx = [markerset.index[n] for n in tri]
+        for i in range(3):
+            for j in range(i + 1, 3):
+                out.add((min(idx[i], idx[j]), max(idx[i], idx[j])))
+    return sorted(out)
+
+
 def segment_statistics(clean_list: list[np.ndarray], markerset) -> dict:
-    """Mean and SD of every intra-segment marker distance over clean labelled takes (T, M, 3)."""
+    """Mean and SD of every `statistic_pairs` distance over clean labelled takes (T, M, 3);
+    NaN for the pairs not kept (different segments, no triangle)."""
     n = markerset.n_markers
     sums = np.zeros((n, n))
     sq = np.zeros((n, n))
     cnt = np.zeros((n, n))
+    pairs = statistic_pairs(markerset)
     for clean in clean_list:
-        for members in markerset.segment_members.values():
-            for a in members:
-                for b in members:
-                    if a >= b:
-                        continue
-                    d = np.linalg.norm(clean[:, a] - clean[:, b], axis=1)
-                    d = d[~np.isnan(d)]
-                    sums[a, b] += d.sum()
-                    sq[a, b] += (d**2).sum()
-                    cnt[a, b] += len(d)
+        for a, b in pairs:
+            d = np.linalg.norm(clean[:, a] - clean[:, b], axis=1)
+            d = d[~np.isnan(d)]
+            sums[a, b] += d.sum()
+            sq[a, b] += (d**2).sum()
+            cnt[a, b] += len(d)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = sums / cnt
         sd = np.sqrt(np.maximum(sq / cnt - mean**2, 0.0))
@@ -342,6 +358,23 @@ def segment_statistics(clean_list: list[np.ndarray], markerset) -> dict:
     mean = np.fmax(mean, mean.T)
     sd = np.fmax(sd, sd.T)
     return {"mean": mean.tolist(), "sd": sd.tolist(), "count": int(cnt.max())}
+
+
+def quasi_rigid_triangles(markerset, sd: np.ndarray, max_sd_mm: float) -> list[list[int]]:
+    """The marker set's triangles spanning two segments whose three distances all vary by at
+    most `max_sd_mm` (SD) in the statistics `sd`: for a subject's calibration, the joints
+    whose marker sits on the axis (knee-calf-ankle), usable as extra rigid groups. Statistics
+    pooled over many subjects (a training set) vary with stature and give none."""
+    seg_of = {m: s for s, members in enumerate(markerset.segment_members.values()) for m in members}
+    out = []
+    for tri in markerset.triangles:
+        idx = [markerset.index[n] for n in tri]
+        if len({seg_of[i] for i in idx}) < 2:
+            continue  # within one segment: already a segment check
+        sds = [sd[idx[i], idx[j]] for i in range(3) for j in range(i + 1, 3)]
+        if all(np.isfinite(v) and v <= max_sd_mm for v in sds):
+            out.append(idx)
+    return out
 
 
 # -- data sources -------------------------------------------------------------------------

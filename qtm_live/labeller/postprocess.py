@@ -4,7 +4,9 @@ Rigid-segment check: a labelled point whose distances to the other labelled mark
 segment fall outside mean +- k SD (k = 3, statistics of the training data or of the subject's
 calibration, plus a small floor for measurement noise) loses its label. On a two-marker
 segment the less confident of the pair loses it; on larger segments the point with the most
-violations goes first, until the segment is consistent.
+violations goes first, until the segment is consistent. Groups may overlap (a subject's
+joint triangles, such as knee-calf-ankle, join the segments): then, among equally bad
+points, the one with fewer consistent pairs elsewhere loses its label first.
 
 Procrustes fill: on a segment with at least three markers where a label is missing and at
 least two are labelled, each unlabelled point near the segment is tried as the missing one:
@@ -96,6 +98,7 @@ def rigid_check(
     if table is None:
         table = violation_table(mean, sd, k_sd, floor_mm)
     check = range(len(segments))
+    support = None
     if pairs is not None:
         pa, pb, pmean, plim, pseg = pairs
         pt = np.full(len(mean), -1, dtype=np.int64)
@@ -106,6 +109,11 @@ def rigid_check(
         d = np.sqrt(np.einsum("ij,ij->i", diff, diff)).astype(np.float64)
         bad = np.abs(d - pmean[both]) > plim[both]
         check = np.unique(pseg[both][bad]).tolist()
+        # a label's consistent pairs over all groups: when groups overlap (a joint triangle
+        # and a segment), the point of a conflict that the rest of the body agrees with keeps
+        # its label; within disjoint segments this ties for every candidate (no change)
+        ok = ~bad
+        support = (np.bincount(pa[both][ok], minlength=len(pt)) + np.bincount(pb[both][ok], minlength=len(pt))).tolist()
     for si in check:
         members = segments[si]
         if len(members) < 2:
@@ -123,7 +131,10 @@ def rigid_check(
             if worst == 0:
                 break
             cands = [m for m in present if viol[m] == worst]
-            drop = min(cands, key=lambda m: float(conf[where[m]]))
+            if support is None:
+                drop = min(cands, key=lambda m: float(conf[where[m]]))
+            else:
+                drop = min(cands, key=lambda m: (support[m], float(conf[where[m]])))
             labels[where[drop]] = UNLABELLED
             present.remove(drop)
             del where[drop]

@@ -19,6 +19,10 @@ The checkpoint: `context.extras["checkpoint"]` (a path or a loaded Checkpoint), 
 `checkpoint` parameter, else the shipped `qtm_live/models/default.pt`. With
 `context.calibration` (a labelled Recording), the segment statistics and reference geometry
 come from it and, if `calibration_finetune_s` > 0, the network is fine-tuned on it first.
+The calibration also tells which of the marker set's joint triangles are quasi-rigid for this
+subject (knee-calf-ankle when the knee marker sits on the joint axis: distance SD of a few
+mm); those join the rigid checks and the Procrustes fill, so a calf marker given a missing
+ankle's label is caught by its distance to the knee, and a missing shank label can be filled.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import torch
 from qtm_live.frame import Flag, Frame
 from qtm_live.labeller.assign import assign_labels
 from qtm_live.labeller.checkpoint import Checkpoint, load_checkpoint
+from qtm_live.labeller.dataset import quasi_rigid_triangles
 from qtm_live.labeller.evidence import Evidence
 from qtm_live.labeller.features import (
     KinematicsTracker,
@@ -66,6 +71,11 @@ class LabelLstmParams(StageParams):
     rigid_floor_mm: float = 10.0
     procrustes: bool = True
     procrustes_tol_mm: float = 25.0
+    # triangles across a joint (knee-calf-ankle) whose distances vary by at most this SD in
+    # the statistics (in practice only a subject's calibration) join the rigid checks and
+    # the Procrustes fill, with a wider noise floor than within a segment
+    joint_max_sd_mm: float = 8.0
+    joint_floor_mm: float = 20.0
     forget_after_frames: int = 300  # state of a track unseen this long is dropped
     calibration_finetune_s: float = 90.0
     seed: int = 0
@@ -115,7 +125,21 @@ class LabelLstm(Stage):
         self._ckpt = ckpt
         # the rigid-check limits per marker pair, built once (the same every frame)
         self._table = violation_table(self._mean, self._sd, p.rigid_k_sd, p.rigid_floor_mm)
-        self._pairs = segment_pairs(self._segments, self._table)
+        joints = quasi_rigid_triangles(ms, self._sd, p.joint_max_sd_mm)
+        if joints and self._table is not None:
+            seg_of = {m: si for si, members in enumerate(self._segments) for m in members}
+            lim = self._table[1]
+            for tri in joints:
+                for a in tri:
+                    for b in tri:
+                        if a != b and seg_of[a] != seg_of[b]:
+                            lim[a][b] = p.rigid_k_sd * float(self._sd[a, b]) + p.joint_floor_mm
+        elif joints:
+            joints = []  # no table (non-float64 statistics): segments only
+        self.joint_groups = joints
+        self._rigid_groups = self._segments + joints
+        self._fill_groups = [g for g in self._segments if len(g) >= 3] + joints
+        self._pairs = segment_pairs(self._rigid_groups, self._table)
         idx = ms.index
         self._pelvis_labels = [idx["SPINE"], idx["LWAIST"], idx["RWAIST"]]
 
@@ -223,7 +247,8 @@ class LabelLstm(Stage):
         conf[uidx] = conf_u
         if p.rigid_check:
             labels = rigid_check(
-                frame.positions, labels, conf, self._segments, self._mean, self._sd, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm,
+                frame.positions, labels, conf, self._rigid_groups, self._mean, self._sd, k_sd=p.rigid_k_sd,
+                floor_mm=p.rigid_floor_mm,
                 table=self._table, pairs=self._pairs,
             )
             conf[labels < 0] = 0.0
@@ -232,7 +257,7 @@ class LabelLstm(Stage):
         if p.procrustes:
             cand = usable.copy()
             labels, filled = procrustes_fill(
-                frame.positions, labels, cand, self._segments, self._reference, self._mean, self._sd,
+                frame.positions, labels, cand, self._fill_groups, self._reference, self._mean, self._sd,
                 tol_mm=p.procrustes_tol_mm, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm, table=self._table,
             )
             for i, m in filled:
