@@ -180,6 +180,8 @@ class Stitch(Stage):
         if prev is not None and prev[0] == last and p.min_spacing_mm > 0:
             d2 = ((prev[3] - loss.position) ** 2).sum(1)
             loss.crowded = bool(((d2 < p.min_spacing_mm**2) & (prev[1] != track.track_id)).any())
+            if loss.crowded:
+                return loss  # never a join target (see the births): neighbours would go unused
         if p.use_neighbours and track.n_frames >= p.neighbour_min_frames:
             frames, ring = self.recent.window_view()
             nb, nb_pos, err = self.neighbour.choose(track.slot, last, frames, ring, self.recent.slot_track)
@@ -304,8 +306,16 @@ class Stitch(Stage):
         births = np.flatnonzero(track_of < 0)
         labels_now = None
         if births.size:
+            spacing = self.params.min_spacing_mm  # type: ignore[attr-defined]
+            candidates = births
+            if spacing > 0 and ids.size > 1:
+                # A birth right next to another point is probably a ghost (or that point is).
+                d2 = ((pos[births, None, :] - pos[None, :, :]) ** 2).sum(-1)
+                d2[np.arange(births.size), births] = np.inf
+                candidates = births[d2.min(axis=1) >= spacing**2]
+            # Only ghosts born (the usual frame with noise): nothing can join, predict nothing.
             targets = [t for t in store.lost.values()
-                       if self.initiator.joinable(t) and t.loss.frame < n and not t.loss.crowded]
+                       if self.initiator.joinable(t) and t.loss.frame < n and not t.loss.crowded] if candidates.size else []
             if targets:
                 # Coarse reach: no prediction for losses no birth could physically be.
                 last = np.stack([t.loss.position for t in targets])
@@ -316,14 +326,7 @@ class Stitch(Stage):
                 targets = [t for t, k in zip(targets, near.tolist()) if k]
             bi = li = np.zeros(0, np.int64)
             conf = np.zeros(0)
-            spacing = self.params.min_spacing_mm  # type: ignore[attr-defined]
-            candidates = births
-            if targets and spacing > 0 and ids.size > 1:
-                # A birth right next to another point is probably a ghost (or that point is).
-                d2 = ((pos[births, None, :] - pos[None, :, :]) ** 2).sum(-1)
-                d2[np.arange(births.size), births] = np.inf
-                candidates = births[d2.min(axis=1) >= spacing**2]
-            if targets and candidates.size:
+            if targets:
                 losses = [t.loss for t in targets]
                 if self.params.use_segments and any(ls.neighbour_labels.size for ls in losses):  # type: ignore[attr-defined]
                     labels_now = self._labels_now(frame, idx, track_of)
@@ -340,7 +343,9 @@ class Stitch(Stage):
                     est = (track_of >= 0) & has_res
                     if est.sum() >= 5:
                         r_birth = res[candidates].astype(np.float64)
-                        plausible = ~(r_birth > np.median(res[est]) + ghost_res)
+                        srt = np.sort(res[est])  # the median, without np.median's overhead
+                        k = srt.size
+                        plausible = ~(r_birth > 0.5 * (srt[(k - 1) // 2] + srt[k // 2]) + ghost_res)
                         allowed = plausible[:, None] if allowed is None else allowed & plausible[:, None]
                 bi, li, conf = self.associator.associate(pos[candidates], pred, sigma, allowed)
                 bi = np.searchsorted(births, candidates[bi])  # index into births
