@@ -74,8 +74,14 @@ def frame_features(
     if n == 0:
         return out
     pos = np.asarray(pos, dtype=np.float32)
-    rel = pos[None, :, :] - pos[:, None, :]  # rel[i, j] = p_j - p_i
-    d2 = np.einsum("ijk,ijk->ij", rel, rel)
+    # squared distances coordinate by coordinate on (n, n) planes: numpy's broadcasting over
+    # a trailing axis of length 3 is slow, and only the k nearest pairs need the vectors
+    pt = np.ascontiguousarray(pos.T)
+    d2 = np.zeros((n, n), dtype=np.float32)
+    for c in range(3):
+        dc = pt[c][None, :] - pt[c][:, None]
+        dc *= dc
+        d2 += dc
     np.fill_diagonal(d2, np.inf)
     m = min(k, n - 1)
     if m > 0:
@@ -85,21 +91,25 @@ def frame_features(
             idx = np.take_along_axis(idx, order, axis=1)
         else:
             idx = np.argsort(d2, axis=1)[:, :m]
-        rows = np.arange(n)[:, None]
-        r = rel[rows, idx] / norm.pos_scale  # (n, m, 3)
+        r = pos[idx] - pos[:, None, :]  # (n, m, 3): p_j - p_i for the neighbours j of i
+        r /= norm.pos_scale
         out[:, : 3 * m] = r.reshape(n, 3 * m)
         col = 3 * k
         if five_input:
             assert vel is not None and acc is not None
-            dv = vel[idx] - vel[:, None, :]
-            da = acc[idx] - acc[:, None, :]
-            out[:, col : col + m] = np.sqrt(np.einsum("ijk,ijk->ij", dv, dv)) / norm.vel_scale
-            out[:, col + k : col + k + m] = np.sqrt(np.einsum("ijk,ijk->ij", da, da)) / norm.acc_scale
+            out[:, col : col + m] = _rel_norm(vel, idx) / norm.vel_scale
+            out[:, col + k : col + k + m] = _rel_norm(acc, idx) / norm.acc_scale
             col += 2 * k
         out[:, col : col + m] = 1.0
     own = (pos - np.asarray(norm.own_mean, dtype=np.float32)) / np.asarray(norm.own_scale, dtype=np.float32)
     out[:, -3:] = own
     return out
+
+
+def _rel_norm(v: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """|v_j - v_i| for the neighbours j = idx[i] of every i: (n, m)."""
+    d = v[idx] - v[:, None, :]
+    return np.sqrt(np.einsum("ijk,ijk->ij", d, d))
 
 
 class KinematicsTracker:
