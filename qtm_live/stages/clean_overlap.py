@@ -41,12 +41,12 @@ class CleanOverlap(Stage):
         if usable.size < 2:
             return frame
         pos = frame.positions[usable].astype(np.float64)
-        pos -= pos.mean(0)  # centred: the expansion below loses no precision
+        pos -= pos.sum(0) / usable.size  # centred (the mean): the expansion below loses no precision
         sq = (pos * pos).sum(1)
         d2 = sq[:, None] + sq[None, :] - 2.0 * (pos @ pos.T)  # one matmul, no (n, n, 3) temporary
         close = d2 < self.params.min_distance_mm**2  # type: ignore[attr-defined]
-        np.fill_diagonal(close, False)
-        involved = np.flatnonzero(close.any(axis=1))
+        close.ravel()[:: usable.size + 1] = False  # the diagonal (np.fill_diagonal costs more)
+        involved = close.any(axis=1).nonzero()[0]
         if involved.size == 0:
             return frame
         res = frame.residuals[usable].astype(np.float64)

@@ -21,8 +21,8 @@ class TrajectoryTable:
     """Rows of per-trajectory state, looked up by id.
 
     Columns always present: `ids`, `first` (frame number first seen), `last` (last seen),
-    `count` (frames present), `hist` (K, 3) last K positions (index 0 = newest) and
-    `hist_frame` (K,) their frame numbers. Stages add their own columns with `add_column`.
+    `count` (frames present); with history K > 0 also `hist` (K, 3) last K positions (index
+    0 = newest) and `hist_frame` (K,) their frame numbers. Stages add their own columns with `add_column`.
     Storage grows by doubling and new ids take free rows at the end, so a frame with a new
     id costs a merge into the sorted index, not a copy of every column; `cols[name]` are views
     of the used rows.
@@ -46,13 +46,14 @@ class TrajectoryTable:
         self.add_column("first", np.int64, (), 0)
         self.add_column("last", np.int64, (), 0)
         self.add_column("count", np.int64, (), 0)
-        self.add_column("hist", np.float32, (self.history, 3), np.nan)
-        self.add_column("hist_frame", np.int64, (self.history,), _NO_FRAME)
+        if self.history:  # history=0: a table of counts and columns only (no positions kept)
+            self.add_column("hist", np.float32, (self.history, 3), np.nan)
+            self.add_column("hist_frame", np.int64, (self.history,), _NO_FRAME)
 
     @classmethod
-    def forgetting_after(cls, seconds: float, rate: float, history: int = 1) -> TrajectoryTable:
+    def forgetting_after(cls, seconds: float, rate: float, history: int = 0) -> TrajectoryTable:
         """A table that drops a trajectory unseen for `seconds` at `rate` Hz (the cleaning
-        stages' `forget_after_s`)."""
+        stages' `forget_after_s`); by default it keeps no positions."""
         return cls(history=history, evict_after=max(1, int(seconds * rate)))
 
     # -- columns ---------------------------------------------------------------------
@@ -143,12 +144,13 @@ class TrajectoryTable:
             rows = self._lookup(ids, frame_number)
             self._prev_ids, self._prev_rows = ids.copy(), rows
         c = self.cols
-        hist, hf = c["hist"], c["hist_frame"]
-        if self.history > 1:
-            hist[rows, 1:] = hist[rows, :-1]
-            hf[rows, 1:] = hf[rows, :-1]
-        hist[rows, 0] = positions
-        hf[rows, 0] = frame_number
+        if self.history:
+            hist, hf = c["hist"], c["hist_frame"]
+            if self.history > 1:
+                hist[rows, 1:] = hist[rows, :-1]
+                hf[rows, 1:] = hf[rows, :-1]
+            hist[rows, 0] = positions
+            hf[rows, 0] = frame_number
         c["last"][rows] = frame_number
         c["count"][rows] += 1
         return rows
@@ -170,8 +172,7 @@ class TrajectoryTable:
         hf = self.cols["hist_frame"][rows]
         want = frame_number - np.arange(self.history)
         ok = hf == want
-        # Count leading Trues per row.
-        return np.where(ok.all(axis=1), self.history, np.argmin(ok, axis=1))
+        return ok.cumprod(axis=1).sum(axis=1)  # leading Trues per row
 
 
 def removed_meta(frame_meta: Any, stage: str, ids: np.ndarray, reasons: list[str] | np.ndarray) -> dict:
