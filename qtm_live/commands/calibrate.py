@@ -1,7 +1,8 @@
 """`qtm-live calibrate labelled_trial.c3d -o subject.ckpt`: adapt the labeller to one subject.
 
 Measures the subject's segment geometry from a trial labelled with the marker set's 21 names
-and fine-tunes the network on augmented copies of it (labeller.calibrate), within --seconds.
+and fine-tunes the network on augmented copies of it (labeller.calibrate): a fixed number of
+steps, deterministic under --seed, about 10-15 s here; --seconds is only a safety limit.
 Pass the result to the labeller as its checkpoint for later sessions.
 """
 
@@ -20,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="subject checkpoint to write")
     p.add_argument("--checkpoint", help="base checkpoint (default: the shipped one)")
     p.add_argument("--frames", help="frame range START:STOP of the trial to use (0-based, stop excluded)")
-    p.add_argument("--seconds", type=float, default=120.0, help="fine-tuning budget (0: geometry only)")
+    p.add_argument("--seconds", type=float, default=120.0, help="safety limit on fine-tuning, which is a fixed number of steps (0: geometry only, no fine-tuning)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
 
