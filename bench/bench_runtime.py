@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -45,8 +46,13 @@ def bench_label(seconds: float) -> dict:
     rec = _take(seconds)
     ctx = StageContext(rate=rec.rate)
     pipe = Pipeline.from_config(load_pipeline_config(), ctx)
+    c0 = time.process_time()  # one compute thread (torch is set to 1): CPU time = work done
     out = label_recording(rec, pipe, ctx.markerset, keep_positions=False)
+    cpu = time.process_time() - c0
     return {
+        "cpu_s": cpu,
+        "frames_per_cpu_s": out.n_frames / cpu if cpu > 0 else float("inf"),
+        "load_average": os.getloadavg()[0],
         "seconds_of_data": seconds,
         "frames": out.n_frames,
         "points": int(out.label.size),
@@ -83,6 +89,8 @@ def main(argv=None) -> dict:
     print(f"pass-through pipeline overhead: median {po['median_ms']*1000:.1f} us, p99 {po['p99_ms']*1000:.1f} us per frame ({po['frames']} frames)")
     print(f"qtm-live label: {lt['frames']} frames ({lt['seconds_of_data']:.0f} s at 100 Hz, {lt['points']} points) "
           f"in {lt['wall_s']:.2f} s = {lt['frames_per_s']:.0f} frames/s; stages: {', '.join(lt['stages'])}")
+    print(f"  CPU time {lt['cpu_s']:.2f} s = {lt['frames_per_cpu_s']:.0f} frames per CPU second (what a free core gives; "
+          f"load average {lt['load_average']:.2f} on {os.cpu_count()} CPUs during the run)")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=2))
     return res
