@@ -26,14 +26,15 @@ Training runs on one CPU thread (torch.set_num_threads(1), as `qtm-live train --
 other engineers' timings on the shared 2-core machine are not wrecked; the accuracy figures do not
 depend on it (runs are deterministic under the seed), only the wall time does.
 
-    .venv/bin/python bench/bench_geometry_lstm.py                  # the issue's figure (~20-40 min)
-    .venv/bin/python bench/bench_geometry_lstm.py --seeds 0 1      # plus a second training seed
+    .venv/bin/python bench/bench_geometry_lstm.py --seeds 0 1      # the issue's figure (56 min at load 3-5)
+    .venv/bin/python bench/bench_geometry_lstm.py                  # one training seed (~30 min)
     .venv/bin/python bench/bench_geometry_lstm.py --quick          # plumbing check, < 60 s
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import subprocess
 import sys
 import time
@@ -392,10 +393,13 @@ def main() -> int:
             v = [means[(arm, s)][0] for s in args.seeds]
             print(f"seed-to-seed spread, {arm} arm: {max(v) - min(v):.2f} points")
     mean_d = float(np.mean(diffs))
-    verdict = "met" if mean_d <= 0.5 else "NOT met"
-    tag = " [QUICK: not the issue's figure]" if args.quick else ""
-    print(f"difference (truth - clean), mean over seeds: {mean_d:+.2f} points (goal: at most 0.5): {verdict}{tag}")
-    print(f"wall time {time.time() - t_start:.0f} s; checkpoints in {out_dir}")
+    verdict = "QUICK: no verdict, not the issue's figure" if args.quick else ("met" if mean_d <= 0.5 else "NOT met")
+    print(f"difference (truth - clean), mean over seeds: {mean_d:+.2f} points (goal: at most 0.5): {verdict}")
+    if args.quick and args.out is None:
+        shutil.rmtree(out_dir, ignore_errors=True)
+        print(f"wall time {time.time() - t_start:.0f} s")
+    else:
+        print(f"wall time {time.time() - t_start:.0f} s; checkpoints in {out_dir}")
     return 0
 
 
