@@ -80,11 +80,11 @@ async def measure(seconds: float, config: str | None) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--quick", action="store_true", help="10 s take")
+    ap.add_argument("--quick", action="store_true", help="6 s take")
     ap.add_argument("--config")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
-    res = asyncio.run(measure(10.0 if a.quick else a.seconds, a.config))
+    res = asyncio.run(measure(6.0 if a.quick else a.seconds, a.config))
     print(
         f"end-to-end latency (replay send -> WebSocket client receipt, 3 processes, 100 Hz, stages: "
         f"{', '.join(res['stage_names'])}): median {res['median_ms']:.2f} ms, p99 {res['p99_ms']:.2f} ms, "

@@ -258,13 +258,13 @@ def timing(seconds: float) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="3 synthetic takes, 1 seed of the real ones, 20 s timing")
+    ap.add_argument("--quick", action="store_true", help="3 synthetic takes, 1 seed of the real ones, 10 s timing")
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--timing-only", action="store_true", help="only the cost per frame")
     args = ap.parse_args()
     t0 = time.time()
     if args.timing_only:
-        timing(20.0 if args.quick else 60.0)
+        timing(10.0 if args.quick else 60.0)
         return 0
     synth, real = takes(args.quick)
     results = {"synthetic": accuracy(synth, "default synthetic set")}
@@ -273,7 +273,7 @@ def main() -> int:
         results["real_corrupted"] = accuracy(real, "corrupted real takes")
     else:
         print("\n(corrupted real takes skipped: ../shared/data/c3d is absent)")
-    results["timing"] = timing(20.0 if args.quick else 60.0)
+    results["timing"] = timing(10.0 if args.quick else 60.0)
     print(f"\n(bench took {time.time() - t0:.0f} s)")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=float))
