@@ -256,6 +256,7 @@ async def main_async(a) -> dict:
 
     pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))  # no fork under asyncio/torch
     offline_job = asyncio.get_running_loop().run_in_executor(pool, offline_labels, a.take_s, a.config)
+    offline_job.add_done_callback(lambda _: pool.shutdown(wait=False))  # no idle child for the whole run
     sent = {"n": 0}
 
     class CountingReplay(ReplayServer):
@@ -265,9 +266,15 @@ async def main_async(a) -> dict:
 
     servers: list[weakref.ref] = []  # every RT server started: a closed one must be freed
 
+    # The RT server stands in for QTM, another process in a real set-up: its takes are built
+    # once, so a restart does not allocate and free tens of MB in the labeller's process
+    # (glibc then raises its mmap threshold and the next allocations stick in the heap: a
+    # one-off RSS step per restart that is the bench's, not the labeller's).
+    takes = {None: ReplayTake.from_recording(take),
+             200.0: ReplayTake.from_recording(type(take)(take.labels, 200.0, take.positions, take.residuals))}
+
     async def start_replay(port: int, rate: float | None = None):
-        rec = take if rate is None else type(take)(take.labels, rate, take.positions, take.residuals)
-        srv = CountingReplay(ReplayTake.from_recording(rec), port=port, speed=None, loop=True)
+        srv = CountingReplay(takes[rate], port=port, speed=None, loop=True)
         await srv.start()
         servers.append(weakref.ref(srv))
         return srv
