@@ -66,9 +66,15 @@ class Labelling:
         self.owner[frames[~clash], m] = t
         for old in np.unique(current[clash]):
             fr = frames[current == old]
+            # The marker's own path outside this overlap (both candidates' other frames, and
+            # any other tracklet of the marker): who continues it at the overlap's edges.
+            path = self.trajectory(m)
+            path[fr] = np.nan
+            jumps = intersection.edge_jumps(fr, path, self.take.positions[:, [t, int(old)]], self.take.rate)
             out = intersection.resolve(
                 fr, t, int(old), cost_t[fr], cost_of(int(old))[fr],
                 int(frames.size), int(np.count_nonzero(self.owner[:, m] == old)),
+                jump_new=float(jumps[0]), jump_old=float(jumps[1]),
             )
             self.log.add("overlap", step, self.labels[m], fr[0], fr[-1], (t, int(old)),
                          f"{fr.size} frames; kept {self.take.labels[out.winner]} ({out.detail})"
