@@ -26,12 +26,12 @@ N_FRAMES = 120
 GHOST = slice(40, 49)  # 9 frames
 
 
-def _moving(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def _moving(points: np.ndarray, rng: np.random.Generator, n_frames: int = N_FRAMES) -> np.ndarray:
     """(frames, k, 3): points (k, 3) of the T-pose frame turning about z and drifting, 1 mm noise."""
-    t = np.arange(N_FRAMES) / 100.0
+    t = np.arange(n_frames) / 100.0
     ang = 0.5 * t
     c, s = np.cos(ang), np.sin(ang)
-    rot = np.zeros((N_FRAMES, 3, 3))
+    rot = np.zeros((n_frames, 3, 3))
     rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1
     pos = np.einsum("fij,mj->fmi", rot, points) + np.array([500.0, 200.0, -1500.0]) + t[:, None, None] * [300, 0, 0]
     return pos + rng.normal(0, 1.0, pos.shape)
@@ -51,7 +51,8 @@ def _raw(tracks: list[np.ndarray]) -> Recording:
     return Recording(labels=[f"*{i}" for i in range(pos.shape[1])], rate=100.0, positions=pos, residuals=res)
 
 
-def reflection_take(marker: str, refs: tuple[str, str], shift: np.ndarray, seed: int = 0) -> tuple[Recording, int]:
+def reflection_take(marker: str, refs: tuple[str, str], shift: np.ndarray, seed: int = 0,
+                    n_frames: int = N_FRAMES) -> tuple[Recording, int]:
     """All 21 markers seen throughout; `marker` placed `shift` mm off its T-pose place (so it fits
     its references' distances less well than the T-pose says), and for 9 frames a reflection:
     the T-pose place of `marker` rotated 180 degrees about the axis through its two references,
@@ -61,14 +62,14 @@ def reflection_take(marker: str, refs: tuple[str, str], shift: np.ndarray, seed:
     ghost_at = _rotate_about(tp[IX[marker]], tp[IX[refs[0]]], tp[IX[refs[1]]], 180.0)
     tp[IX[marker]] += shift
     rng = np.random.default_rng(seed)
-    body = _moving(np.vstack([tp, ghost_at[None]]), rng)
-    ghost = np.full((N_FRAMES, 3), np.nan)
+    body = _moving(np.vstack([tp, ghost_at[None]]), rng, n_frames)
+    ghost = np.full((n_frames, 3), np.nan)
     ghost[GHOST] = body[GHOST, -1]
     return _raw([body[:, i] for i in range(MS.n_markers)] + [ghost]), MS.n_markers
 
 
-def _pelvis() -> np.ndarray:
-    return np.tile(np.array([IX["SPINE"], IX["LWAIST"], IX["RWAIST"]]), (N_FRAMES, 1))
+def _pelvis(n_frames: int = N_FRAMES) -> np.ndarray:
+    return np.tile(np.array([IX["SPINE"], IX["LWAIST"], IX["RWAIST"]]), (n_frames, 1))
 
 
 # -- the rule -----------------------------------------------------------------------------------
@@ -127,11 +128,15 @@ def test_assign_keeps_the_continuous_tracklet_whatever_the_order():
 
 # -- the two defects, on constructed takes with known truth -------------------------------------
 
-def _labels_right(rec: Recording, ghost: int) -> tuple[np.ndarray, object]:
-    r = label_take(rec, MS, pelvis_owner=_pelvis(), reference="tpose")
+def _labels_right(rec: Recording, ghost: int, ghost_ok: bool = False) -> tuple[np.ndarray, object]:
+    """Share of each marker's seen frames labelled right; the reflection must get no label
+    (unless `ghost_ok`)."""
+    r = label_take(rec, MS, pelvis_owner=_pelvis(rec.n_frames), reference="tpose")
     own = r.labelling.owner
-    right = np.array([(own[:, m] == m).mean() for m in range(MS.n_markers)])
-    assert not (own == ghost).any(), "the reflection was given a marker"
+    seen = rec.present[:, : MS.n_markers]
+    right = np.array([(own[seen[:, m], m] == m).mean() for m in range(MS.n_markers)])
+    if not ghost_ok:
+        assert not (own == ghost).any(), "the reflection was given a marker"
     return right, r
 
 
@@ -158,6 +163,35 @@ def test_elbow_reflection_does_not_cost_the_hand():
     rec, ghost = reflection_take("LELBOW", ("LSHO", "LWAIST"), 30.0 * arm / np.linalg.norm(arm))
     right, _ = _labels_right(rec, ghost)
     assert right.min() == 1.0, {MS.labels[m]: right[m] for m in np.flatnonzero(right < 1)}
+
+
+def test_reflection_filling_the_knee_gap_does_not_cost_the_calf():
+    """The same reflection while the knee is hidden: no overlap, so the intersection check never
+    sees it and it becomes LKNEE for 9 frames (9 noise samples labelled, a known limit). Those
+    9 of 600 frames must not make the calf's rigid distance to the knee look loose: before the
+    trimmed re-check LCALF and LANKLE were lost for the whole take."""
+    thigh = MS.tpose_array[IX["LKNEE"]] - MS.tpose_array[IX["LHIP"]]
+    rec, ghost = reflection_take("LKNEE", ("LWAIST", "LHIP"), 25.0 * thigh / np.linalg.norm(thigh), n_frames=600)
+    rec.positions[GHOST, IX["LKNEE"]] = np.nan
+    rec.residuals[GHOST, IX["LKNEE"]] = -1.0
+    right, r = _labels_right(rec, ghost, ghost_ok=True)
+    assert right.min() == 1.0, {MS.labels[m]: right[m] for m in np.flatnonzero(right < 1)}
+    got = np.flatnonzero((r.labelling.owner == ghost).any(axis=0))
+    assert set(got.tolist()) <= {IX["LKNEE"]}  # at worst the knee's gap, nothing else
+
+
+def test_a_calf_loose_in_many_frames_still_fails_rigidity():
+    """The trimmed re-check forgives a few frames, not a loose pair: a calf marker sliding 6 cm
+    along the shank and back over the whole take is not the calf."""
+    tp = MS.tpose_array.astype(np.float64)
+    rng = np.random.default_rng(5)
+    n = 600
+    body = _moving(tp, rng, n)
+    shank = tp[IX["LANKLE"]] - tp[IX["LKNEE"]]
+    slide = 60.0 * np.sin(np.arange(n) / 15.0)[:, None] * shank / np.linalg.norm(shank)
+    body[:, IX["LCALF"]] += slide
+    r = label_take(_raw([body[:, i] for i in range(MS.n_markers)]), MS, pelvis_owner=_pelvis(n), reference="tpose")
+    assert not (r.labelling.owner[:, IX["LCALF"]] >= 0).any()
 
 
 # -- the takes where the defects were found -----------------------------------------------------

@@ -19,6 +19,7 @@ from qtm_live.geometry.take import angle_at, distances, nan_mean_std
 MIN_STD_SAMPLES = 3
 MIN_DISTANCE_CHECKS = 2  # a std from fewer samples says nothing about rigidity
 AMBIGUITY_FRACTION = 0.05  # side-deciding distances closer than 5 % of their mean are ambiguous
+TRIM_FRACTION = 0.03  # rigidity re-checked without the 3 % of frames farthest from the median
 
 
 @dataclass
@@ -90,6 +91,9 @@ def evaluate(lab: Labelling, target: Target, cand: np.ndarray, cand_pos: np.ndar
         err = np.abs(mean - chk.expected) / chk.tol
         if chk.std_max is not None:
             s = np.where(n >= MIN_STD_SAMPLES, std / chk.std_max, 0.0)
+            rescue = np.flatnonzero((s >= 1.0) & (err < 1.0))
+            if rescue.size:
+                s[rescue] = trimmed_std(d[:, rescue]) / chk.std_max
             err = np.maximum(err, s)
         evaluable += n > 0
         cost = np.fmax(cost, np.where(n > 0, err, np.nan))
@@ -114,6 +118,23 @@ def evaluate(lab: Labelling, target: Target, cand: np.ndarray, cand_pos: np.ndar
         err = np.abs(mean - chk.expected) / chk.tol
         cost = np.fmax(cost, np.where(n > 0, err, np.nan))
     return Evaluation(np.where(np.isnan(cost), np.inf, cost), frame_cost)
+
+
+def trimmed_std(d: np.ndarray) -> np.ndarray:
+    """Std per column of d (frames, k) without its TRIM_FRACTION of samples farthest from the
+    column's median. The reference's trajectory can carry a few frames of a wrong tracklet (a
+    reflection that filled the knee's gap met the knee's distances): those frames alone would
+    make a rigid pair look loose and lose the next marker for the whole take. Only used to
+    re-check a candidate whose mean fits but whose plain std does not (few columns, so the sort
+    stays cheap); a candidate loose in more than that share of its frames still fails."""
+    out = np.full(d.shape[1], np.nan)
+    for j in range(d.shape[1]):
+        x = d[:, j][~np.isnan(d[:, j])]
+        drop = int(TRIM_FRACTION * x.size)
+        if drop:
+            x = x[np.argsort(np.abs(x - np.median(x)))[: x.size - drop]]
+        out[j] = x.std() if x.size else np.nan
+    return out
 
 
 def signed_plane_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
