@@ -158,9 +158,14 @@ class QtmSource:
             self.frames_received += 1
             self._streamed = True
             self._take_running = True
-            self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component))
-            if self.params.lossless and len(self.queue) >= self.queue.maxsize // 2:
-                self._pause_reading()
+            if self.params.lossless:
+                # Never dropped: reading pauses at half the queue, and what one socket read
+                # already holds (a few hundred frames at most) may overfill it a little.
+                self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component), droppable=False)
+                if len(self.queue) >= self.queue.maxsize // 2:
+                    self._pause_reading()
+            else:
+                self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component))
         except Exception:  # noqa: BLE001 - an exception here would tear qtm-rt down
             pass
 
@@ -175,6 +180,7 @@ class QtmSource:
         if self._paused and len(self.queue) <= self.queue.maxsize // 4:
             transport = getattr(getattr(self._conn, "_protocol", None), "transport", None)
             self._paused = False
+            self._last_packet_ns = time.perf_counter_ns()  # silence counts from here
             if transport is not None:
                 transport.resume_reading()
 
@@ -340,7 +346,11 @@ class QtmSource:
                 await asyncio.wait_for(self._lost.wait(), timeout=tick)
             except asyncio.TimeoutError:
                 pass
-            if self._take_running:
+            if self._paused:
+                # We stopped reading ourselves (lossless backpressure): no frame can arrive, so
+                # the silence clock starts when reading resumes.
+                self._last_packet_ns = time.perf_counter_ns()
+            elif self._take_running:
                 silent = (time.perf_counter_ns() - self._last_packet_ns) / 1e9
                 if silent > p.silence_timeout:
                     raise TimeoutError(f"no frame for {silent:.1f} s while streaming")

@@ -222,3 +222,56 @@ def test_retry_delay_fast_after_streaming_then_backoff_from_its_first_step():
     # past the window the backoff starts over at its first step, not at attempt 40's cap
     assert 0.15 <= s.retry_delay(40, now=106.0) <= 0.25
     assert 0.3 <= s.retry_delay(41, now=106.5) <= 0.5
+
+
+class SlowSink(CollectSink):
+    """A pipeline that falls far behind for a while (a loaded machine at --speed max)."""
+
+    def __init__(self, slow_frames: int, seconds: float):
+        super().__init__()
+        self.slow_frames, self.seconds = slow_frames, seconds
+
+    def on_frame(self, f):
+        super().on_frame(f)
+        if len(self.frames) <= self.slow_frames:
+            time.sleep(self.seconds)  # blocks the loop, as a slow pipeline step does
+
+
+async def test_lossless_backpressure_is_not_taken_for_silence():
+    """While the source itself has paused reading (its queue is full), no frame can arrive:
+    that must not count as a silent server (a reconnect would lose the queued frames)."""
+    import threading
+
+    # The server streams from its own thread and loop, so the slow pipeline cannot slow it.
+    ready, port, stop = threading.Event(), [], None
+
+    def serve():
+        nonlocal stop
+        loop = asyncio.new_event_loop()
+        fake = loop.run_until_complete(FakeQtm(rate=500.0).start())
+        stop = asyncio.Event()
+        port.append(fake.port)
+        ready.set()
+        loop.run_until_complete(stop.wait())
+        loop.run_until_complete(fake.close())
+        loop.close()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert ready.wait(5)
+    # paused at 16 queued, resumed at 8: 8 slow frames of 0.1 s = 0.8 s without reading
+    source = QtmSource(_params(port[0], lossless=True, queue_size=32, silence_timeout=0.5))
+    sink = SlowSink(slow_frames=30, seconds=0.1)
+    # a monitor stage, as in the default pipeline: the loop yields after publishing each frame
+    runtime = Runtime(Pipeline([PassThrough()], monitors=[PassThrough()]), [sink], load_markerset(),
+                      stats_interval=0.2, source_state=lambda: source.state, source_drops=source.drops,
+                      on_decoded=lambda f: source.note_frame_number(f.number),
+                      after_item=source.resume_if_drained)
+    try:
+        await _run_until(lambda: len(sink.frames) >= 60, source, runtime, timeout=15.0)
+    finally:
+        stop._loop.call_soon_threadsafe(stop.set)  # noqa: SLF001 - the server thread's loop
+        thread.join(5)
+    numbers = [f.number for f in sink.frames]
+    assert source.reconnects == 0 and len(sink.sessions) == 1, source.drops()
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # lossless: none lost
