@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from qtm_live.frame import Frame
+from qtm_live.frame import Flag, Frame
 from qtm_live.stages.base import Stage, StageParams, register_stage
 from qtm_live.stitching.associator import HungarianAssociator
 from qtm_live.stitching.deleter import Deleter
@@ -269,6 +269,8 @@ class Stitch(Stage):
             gone = ~_member(self._active_tracklets, ids_sorted)
             if gone.any():
                 flagged_ids = frame.ids[~frame.usable]
+                # clean_motion's flag is for good (noise does not turn into a marker by living on)
+                noise_ids = frame.ids[(frame.flags & np.uint16(Flag.ABNORMAL_MOTION)) != 0]
                 for tracklet, tid in zip(self._active_tracklets[gone].tolist(), self._active_tracks[gone].tolist()):
                     track = store.tracks.get(tid)
                     if track is None or track.tracklet != tracklet or track.lost:
@@ -277,6 +279,9 @@ class Stitch(Stage):
                     if (join is not None and join.tracklet == tracklet and n - join.frame <= self.verify_frames
                             and tracklet in flagged_ids):
                         revisions.append(self._detach(track, "the joined tracklet was flagged by cleaning", active=False))
+                        continue
+                    if join is None and tracklet in noise_ids:
+                        self._delete(track)  # a track made only of a noise tracklet: not a lost marker
                         continue
                     row = int(table.rows_of(np.array([tracklet]))[0])
                     if row < 0:
