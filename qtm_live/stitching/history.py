@@ -24,8 +24,8 @@ class TrajectoryTable:
     `count` (frames present); with history K > 0 also `hist` (K, 3) last K positions (index
     0 = newest) and `hist_frame` (K,) their frame numbers. Stages add their own columns with `add_column`.
     Storage grows by doubling and new ids take free rows at the end, so a frame with a new
-    id costs a merge into the sorted index, not a copy of every column; `cols[name]` are views
-    of the used rows.
+    id costs a merge into the sorted index, not a copy of every column. `table[name]` is the
+    column's whole storage, to be indexed by rows (rows from len(table) on are free).
     """
 
     def __init__(self, history: int = 4, evict_after: int = 200, evict_every: int = 25, capacity: int = 64):
@@ -34,7 +34,6 @@ class TrajectoryTable:
         self.evict_every = max(1, int(evict_every))
         self._specs: dict[str, tuple[Any, tuple[int, ...], Any]] = {}
         self._store: dict[str, np.ndarray] = {}
-        self.cols: dict[str, np.ndarray] = {}
         self._m = 0
         self._cap = int(capacity)
         self._order = np.zeros(0, np.int64)  # rows sorted by id
@@ -60,17 +59,12 @@ class TrajectoryTable:
     def add_column(self, name: str, dtype: Any, tail: tuple[int, ...], fill: Any) -> None:
         self._specs[name] = (dtype, tail, fill)
         self._store[name] = np.full((self._cap, *tail), fill, dtype=dtype)
-        self.cols[name] = self._store[name][: self._m]
 
     def __getitem__(self, name: str) -> np.ndarray:
-        return self.cols[name]
+        return self._store[name]
 
     def __len__(self) -> int:
         return self._m
-
-    def _views(self) -> None:
-        for name, arr in self._store.items():
-            self.cols[name] = arr[: self._m]
 
     def _reindex(self) -> None:
         ids = self._store["ids"][: self._m]
@@ -103,7 +97,6 @@ class TrajectoryTable:
         self._store["ids"][self._m : need] = new_ids
         self._store["first"][self._m : need] = frame_number
         self._m = need
-        self._views()
         known = self._sorted_ids
         if known.size == 0 or new_ids[0] > known[-1]:  # the usual case: ids only grow
             self._sorted_ids = np.concatenate([known, new_ids])
@@ -116,8 +109,8 @@ class TrajectoryTable:
 
     def evict(self, frame_number: int) -> np.ndarray:
         """Drop rows not seen for `evict_after` frames; returns the evicted ids."""
-        keep = self.cols["last"] >= frame_number - self.evict_after
-        gone = self.cols["ids"][~keep]
+        keep = self._store["last"][: self._m] >= frame_number - self.evict_after
+        gone = self._store["ids"][: self._m][~keep]
         if gone.size:
             k = int(keep.sum())
             for name, (_dtype, _tail, fill) in self._specs.items():
@@ -125,7 +118,6 @@ class TrajectoryTable:
                 arr[:k] = arr[: self._m][keep]
                 arr[k : self._m] = fill  # freed rows hold the fill again, ready for _insert
             self._m = k
-            self._views()
             self._reindex()
             self._prev_ids = None  # rows moved
         return gone
@@ -143,7 +135,7 @@ class TrajectoryTable:
         else:
             rows = self._lookup(ids, frame_number)
             self._prev_ids, self._prev_rows = ids.copy(), rows
-        c = self.cols
+        c = self._store
         if self.history:
             hist, hf = c["hist"], c["hist_frame"]
             if self.history > 1:
@@ -169,7 +161,7 @@ class TrajectoryTable:
     def consecutive(self, rows: np.ndarray, frame_number: int) -> np.ndarray:
         """How many of the newest history samples of each row are on consecutive frames
         ending at `frame_number` (0..K)."""
-        hf = self.cols["hist_frame"][rows]
+        hf = self._store["hist_frame"][rows]
         want = frame_number - np.arange(self.history)
         ok = hf == want
         return ok.cumprod(axis=1).sum(axis=1)  # leading Trues per row
