@@ -132,6 +132,8 @@ class CleanMotion(Stage):
             if not new.any():
                 break
             flagged |= new
+            if not (new & profile).any():
+                break  # the profile lost no member: the next round would find the same limits
         out = flagged.any(1)
         why = np.where(out, np.argmax(flagged, axis=1), -1).astype(np.int8)
         return out, why

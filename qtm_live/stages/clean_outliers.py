@@ -88,6 +88,8 @@ class CleanOutliers(Stage):
             if not new.any():
                 break
             out |= new
+            if not (new & profile).any():
+                break  # the profile lost no member: the next round would find the same limit
         if not out.any():
             return frame
         flagged = idx[out]
