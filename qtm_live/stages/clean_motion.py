@@ -26,6 +26,7 @@ from qtm_live.stages.base import Stage, StageParams, register_stage
 from qtm_live.stitching.history import TrajectoryTable, removed_meta
 
 _NAMES = ("velocity", "acceleration", "jerk")
+_REASONS = tuple(f"abnormal {name}" for name in _NAMES)
 # First, second and third backward differences of samples newest-first (rows: v, a, j).
 _DIFFERENCES = np.array([[1.0, -1.0, 0.0, 0.0], [1.0, -2.0, 1.0, 0.0], [1.0, -3.0, 3.0, -1.0]])
 
@@ -107,7 +108,7 @@ class CleanMotion(Stage):
         flagged = idx[bad]
         flags = frame.flags.copy()
         flags[flagged] |= np.uint16(Flag.ABNORMAL_MOTION)
-        reasons = [f"abnormal {_NAMES[w]}" for w in t["why"][rows[bad]].tolist()]
+        reasons = [_REASONS[w] for w in t["why"][rows[bad]].tolist()]
         return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[flagged], reasons))
 
     def _abnormal(self, means: np.ndarray, established: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -41,7 +41,7 @@ from qtm_live.stitching.associator import HungarianAssociator
 from qtm_live.stitching.deleter import Deleter
 from qtm_live.stitching.feedback import StitchFeedback
 from qtm_live.stitching.initiator import Initiator
-from qtm_live.stitching.predictor import MotionPredictor, NeighbourPredictor, SegmentPredictor
+from qtm_live.stitching.predictor import MotionPredictor, NeighbourPredictor, SegmentPredictor, sorted_tracks
 from qtm_live.stitching.recent import RecentPositions
 from qtm_live.stitching.store import TrackStore
 from qtm_live.stitching.types import Join, Loss, Track, TrackRevision
@@ -208,11 +208,12 @@ class Stitch(Stage):
                  labels_now: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Each loss's prediction: the tightest of own motion, moving neighbours, segment."""
         pred, sigma = self.motion.predict(losses, frame)
+        by_track = sorted_tracks(tracks_now)
         for i, loss in enumerate(losses):
             nb = None
             if loss.nb_tracks.size:
                 nb = self.neighbour.predict_one(loss.position, loss.nb_tracks, loss.nb_positions, loss.val_error,
-                                                frame - loss.frame, tracks_now, pos_now)
+                                                frame - loss.frame, tracks_now, pos_now, by_track)
                 if nb is not None and nb[1] < sigma[i]:
                     pred[i], sigma[i] = nb
             # The labelled segment is the fallback: the moving neighbours were validated on

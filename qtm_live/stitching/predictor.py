@@ -40,10 +40,22 @@ class MotionPredictor:
         return pred, sigma
 
 
+def sorted_tracks(tracks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(stable argsort, sorted values) of a frame's track ids, for lookups by track id."""
+    order = np.argsort(tracks, kind="stable")
+    return order, tracks[order]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of two 3-vectors, the same products, without its dispatch cost."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def rigid_transform(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation R and translation t with dst ~ R @ src + t, from 1, 2 or >= 3 point pairs."""
-    cs, cd = src.mean(0), dst.mean(0)
-    if len(src) == 1:
+    k = len(src)
+    cs, cd = src.sum(0) / k, dst.sum(0) / k  # the means (np.mean's overhead is most of it here)
+    if k == 1:
         return np.eye(3), cd - cs
     a, b = src - cs, dst - cd
     if len(src) == 2:
@@ -52,7 +64,7 @@ def rigid_transform(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.nd
         if nu < 1e-9 or nw < 1e-9:
             return np.eye(3), cd - cs
         u, w = u / nu, w / nw
-        axis = np.cross(u, w)
+        axis = _cross(u, w)
         s, c = np.linalg.norm(axis), float(np.dot(u, w))
         if s < 1e-9:
             r = np.eye(3) if c > 0 else -np.eye(3)
@@ -214,13 +226,16 @@ class NeighbourPredictor:
         return best
 
     def predict_one(self, position: np.ndarray, nb_tracks: np.ndarray, nb_positions: np.ndarray, val_error: float,
-                    dt_frames: int, tracks_now: np.ndarray, pos_now: np.ndarray) -> tuple[np.ndarray, float] | None:
+                    dt_frames: int, tracks_now: np.ndarray, pos_now: np.ndarray,
+                    by_track: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, float] | None:
+        """`by_track`: (argsort of tracks_now, tracks_now sorted), made once per frame by a
+        caller predicting many losses."""
         if nb_tracks.size == 0 or tracks_now.size == 0:
             return None
-        order = np.argsort(tracks_now, kind="stable")
-        loc = np.searchsorted(tracks_now[order], nb_tracks)
+        order, srt = by_track if by_track is not None else sorted_tracks(tracks_now)
+        loc = np.searchsorted(srt, nb_tracks)
         loc = np.minimum(loc, tracks_now.size - 1)
-        hit = tracks_now[order][loc] == nb_tracks
+        hit = srt[loc] == nb_tracks
         if not hit.any():
             return None
         r, t = rigid_transform(nb_positions[hit], pos_now[order[loc[hit]]])
