@@ -42,7 +42,7 @@ class CleanInvalid(Stage):
             if not p.flag_duplicate_ids:
                 return frame
             ids = np.sort(frame.ids[frame.ids >= 0])
-            if not (ids[1:] == ids[:-1]).any():
+            if not np.count_nonzero(ids[1:] == ids[:-1]):
                 return frame
         finite = np.isfinite(pos).all(axis=1)
         zero = finite & (pos == 0.0).all(axis=1)
@@ -58,7 +58,7 @@ class CleanInvalid(Stage):
                     dup[idx] = True
                     dup[idx[first]] = False
         bad = ~finite | zero | far | dup
-        if not bad.any():
+        if not np.count_nonzero(bad):
             return frame
         reasons = np.where(~finite, "nan", np.where(zero, "zero", np.where(far, "out_of_range", "duplicate_id")))
         flags = frame.flags | np.where(bad, np.uint16(Flag.INVALID), np.uint16(0)).astype(np.uint16)

@@ -96,14 +96,14 @@ class CleanMotion(Stage):
         young = t["count"][rows] < self._fill_frames
         eligible = young & ~t["abnormal"][rows]
         # A trajectory is flagged only above the floors: test the profile only when one is.
-        if eligible.any() and (means[eligible] > self._floors).any():
+        if np.count_nonzero(eligible) and (means[eligible] > self._floors).any():
             newly, why = self._abnormal(means, ~young)
             newly &= eligible
-            if newly.any():
+            if np.count_nonzero(newly):
                 t["abnormal"][rows[newly]] = True
                 t["why"][rows[newly]] = why[newly]
         bad = t["abnormal"][rows]
-        if not bad.any():
+        if not np.count_nonzero(bad):
             return frame
         flagged = idx[bad]
         flags = frame.flags.copy()
@@ -119,22 +119,24 @@ class CleanMotion(Stage):
         x = np.where(valid, means, 0.0)
         flagged = np.zeros(means.shape, bool)
         base = valid & established[:, None]
-        profile = np.where((base.sum(0) >= p.min_population)[None, :], base, valid)
+        # (count_nonzero and add.reduce: ndarray.sum/any go through a Python wrapper that
+        # costs more than the arithmetic on these few dozen values)
+        profile = np.where((np.count_nonzero(base, axis=0) >= p.min_population)[None, :], base, valid)
         for _ in range(p.max_iter):
             rest = profile & ~flagged
-            cnt = rest.sum(0)
-            if (cnt < p.min_population).all():
+            cnt = np.count_nonzero(rest, axis=0)
+            if not np.count_nonzero(cnt >= p.min_population):
                 break
             c = np.maximum(cnt, 1)
-            mu = np.where(rest, x, 0.0).sum(0) / c
-            sd = np.sqrt(np.where(rest, (x - mu) ** 2, 0.0).sum(0) / c)
+            mu = np.add.reduce(np.where(rest, x, 0.0), axis=0) / c
+            sd = np.sqrt(np.add.reduce(np.where(rest, (x - mu) ** 2, 0.0), axis=0) / c)
             limit = np.maximum(mu + p.n_sd * sd, self._floors)
             new = valid & ~flagged & (x > limit) & (cnt >= p.min_population)
-            if not new.any():
+            if not np.count_nonzero(new):
                 break
             flagged |= new
-            if not (new & profile).any():
+            if not np.count_nonzero(new & profile):
                 break  # the profile lost no member: the next round would find the same limits
-        out = flagged.any(1)
+        out = np.logical_or.reduce(flagged, axis=1)
         why = np.where(out, np.argmax(flagged, axis=1), -1).astype(np.int8)
         return out, why

@@ -50,7 +50,7 @@ class CleanOutliers(Stage):
         if p.reference == "origin":
             return np.zeros(3)
         old = age >= p.min_age_frames
-        base = pos[old] if old.sum() >= p.min_points else pos
+        base = pos[old] if np.count_nonzero(old) >= p.min_points else pos
         # Median per axis (a sort of a few dozen rows is cheaper than np.median's machinery).
         srt = np.sort(base, axis=0)
         k = srt.shape[0]
@@ -66,31 +66,31 @@ class CleanOutliers(Stage):
         ids = frame.ids[idx]
         age = np.zeros(idx.size, np.int64)
         has_id = ids >= 0
-        if has_id.any():
+        if np.count_nonzero(has_id):
             rows = self.table.update(frame.number, ids[has_id], frame.positions[idx[has_id]])
             age[has_id] = self.table["count"][rows]
         if idx.size < p.min_points:
             return frame
         d = np.sqrt(((pos - self._reference(pos, age)) ** 2).sum(1))
-        if not (d > p.min_distance_mm).any():
+        if not np.count_nonzero(d > p.min_distance_mm):
             return frame  # nothing beyond the floor: nothing can be flagged
         out = np.zeros(idx.size, bool)
         old = age >= p.min_age_frames
-        profile = old if old.sum() >= p.min_points else np.ones(idx.size, bool)
+        profile = old if np.count_nonzero(old) >= p.min_points else np.ones(idx.size, bool)
         for _ in range(p.max_iter):
             rest = d[profile & ~out]
             if rest.size < p.min_points:
                 break
-            mean = rest.sum() / rest.size  # by hand: np.mean/np.std cost 3x more on a few dozen values
+            mean = np.add.reduce(rest) / rest.size  # by hand: np.mean/np.std cost 3x more on a few dozen values
             dev = rest - mean
             limit = mean + p.n_sd * np.sqrt(np.dot(dev, dev) / rest.size)
             new = ~out & (d > limit) & (d > p.min_distance_mm)
-            if not new.any():
+            if not np.count_nonzero(new):
                 break
             out |= new
-            if not (new & profile).any():
+            if not np.count_nonzero(new & profile):
                 break  # the profile lost no member: the next round would find the same limit
-        if not out.any():
+        if not np.count_nonzero(out):
             return frame
         flagged = idx[out]
         flags = frame.flags.copy()

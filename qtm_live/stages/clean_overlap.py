@@ -35,7 +35,7 @@ class CleanOverlap(Stage):
         ids = frame.ids[usable]
         has_id = ids >= 0
         age = np.zeros(usable.size, np.int64)
-        if has_id.any():
+        if np.count_nonzero(has_id):
             rows = self.table.update(frame.number, ids[has_id], frame.positions[usable[has_id]])
             age[has_id] = self.table["count"][rows]
         if usable.size < 2:
@@ -56,7 +56,7 @@ class CleanOverlap(Stage):
         kept = np.zeros(usable.size, bool)
         drop = []
         for i in order:  # only the few points in close pairs
-            if (close[i] & kept).any():
+            if np.count_nonzero(close[i] & kept):
                 drop.append(i)
             else:
                 kept[i] = True

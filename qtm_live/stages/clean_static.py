@@ -82,7 +82,7 @@ class CleanStatic(Stage):
         rows = t.update(n_now, frame.ids[idx], pos)
         anchor = t["anchor"][rows]
         moved = ~(((pos - anchor) ** 2).sum(1) <= p.static_radius_mm**2)  # NaN anchor -> moved
-        if moved.any():
+        if np.count_nonzero(moved):
             r = rows[moved]
             t["anchor"][r] = pos[moved]
             t["still_since"][r] = n_now
@@ -91,7 +91,7 @@ class CleanStatic(Stage):
         stationary = still_frames >= self._static_frames
         was_static = t["static"][rows]
         candidates = stationary & ~was_static
-        if candidates.any():
+        if np.count_nonzero(candidates):
             long_lived = t["count"][rows] >= p.min_age_frames
             moving = long_lived & ~stationary
             n_moving = int(moving.sum())
@@ -110,7 +110,7 @@ class CleanStatic(Stage):
                 newly = cand[far | still_cluster | long_still]
                 t["static"][rows[newly]] = True
         static = t["static"][rows]
-        if not static.any():
+        if not np.count_nonzero(static):
             return frame
         flagged = idx[static]
         flags = frame.flags.copy()
