@@ -83,7 +83,7 @@ class CleanMotion(Stage):
         # NaN in a matmul); which derivatives are valid is decided by `have` below.
         np.copyto(h, 0.0, where=np.isnan(h))
         d = _DIFFERENCES @ h
-        inst = np.sqrt((d * d).sum(-1)) * self._scales
+        inst = np.sqrt(np.add.reduce(d * d, axis=-1)) * self._scales
         have = consec[:, None] >= self._need
         inst[~have] = 0.0
         sums = t["sums"]
@@ -96,7 +96,7 @@ class CleanMotion(Stage):
         young = t["count"][rows] < self._fill_frames
         eligible = young & ~t["abnormal"][rows]
         # A trajectory is flagged only above the floors: test the profile only when one is.
-        if np.count_nonzero(eligible) and (means[eligible] > self._floors).any():
+        if np.count_nonzero(eligible) and np.count_nonzero(means[eligible] > self._floors):
             newly, why = self._abnormal(means, ~young)
             newly &= eligible
             if np.count_nonzero(newly):

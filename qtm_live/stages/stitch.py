@@ -179,7 +179,7 @@ class Stitch(Stage):
         prev = self._prev
         if prev is not None and prev[0] == last and p.min_spacing_mm > 0:
             d2 = ((prev[3] - loss.position) ** 2).sum(1)
-            loss.crowded = bool(((d2 < p.min_spacing_mm**2) & (prev[1] != track.track_id)).any())
+            loss.crowded = bool(np.count_nonzero((d2 < p.min_spacing_mm**2) & (prev[1] != track.track_id)))
             if loss.crowded:
                 return loss  # never a join target (see the births): neighbours would go unused
         if p.use_neighbours and track.n_frames >= p.neighbour_min_frames:
@@ -268,7 +268,7 @@ class Stitch(Stage):
         ids_sorted = np.sort(ids)
         if self._active_tracklets.size:
             gone = ~_member(self._active_tracklets, ids_sorted)
-            if gone.any():
+            if np.count_nonzero(gone):
                 flagged_ids = frame.ids[~frame.usable]
                 # clean_motion's flag is for good (noise does not turn into a marker by living on)
                 noise_ids = frame.ids[(frame.flags & np.uint16(Flag.ABNORMAL_MOTION)) != 0]
@@ -347,7 +347,7 @@ class Stitch(Stage):
                 ghost_res = self.params.ghost_residual_mm  # type: ignore[attr-defined]
                 if ghost_res is not None:
                     est = (track_of >= 0) & has_res
-                    if est.sum() >= 5:
+                    if np.count_nonzero(est) >= 5:
                         r_birth = res[candidates].astype(np.float64)
                         srt = np.sort(res[est])  # the median, without np.median's overhead
                         k = srt.size

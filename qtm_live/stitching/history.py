@@ -41,6 +41,7 @@ class TrajectoryTable:
         self._frames_since_evict = 0
         self._prev_ids: np.ndarray | None = None  # the last update's ids and rows (see update)
         self._prev_rows = np.zeros(0, np.int64)
+        self._back = np.arange(self.history)  # 0, 1, .. K-1 frames back
         self.add_column("ids", np.int64, (), 0)
         self.add_column("first", np.int64, (), 0)
         self.add_column("last", np.int64, (), 0)
@@ -130,7 +131,7 @@ class TrajectoryTable:
             self._frames_since_evict = 0
             self.evict(frame_number)
         prev = self._prev_ids
-        if prev is not None and prev.shape == ids.shape and (prev == ids).all():
+        if prev is not None and prev.shape == ids.shape and not np.count_nonzero(prev != ids):
             rows = self._prev_rows  # most frames: the same trajectories as the last update
         else:
             rows = self._lookup(ids, frame_number)
@@ -161,10 +162,8 @@ class TrajectoryTable:
     def consecutive(self, rows: np.ndarray, frame_number: int) -> np.ndarray:
         """How many of the newest history samples of each row are on consecutive frames
         ending at `frame_number` (0..K)."""
-        hf = self._store["hist_frame"][rows]
-        want = frame_number - np.arange(self.history)
-        ok = hf == want
-        return ok.cumprod(axis=1).sum(axis=1)  # leading Trues per row
+        ok = self._store["hist_frame"][rows] == frame_number - self._back
+        return np.count_nonzero(np.logical_and.accumulate(ok, axis=1), axis=1)  # leading Trues per row
 
 
 def removed_meta(frame_meta: Any, stage: str, ids: np.ndarray, reasons: list[str] | np.ndarray) -> dict:

@@ -236,12 +236,13 @@ class NeighbourPredictor:
         loc = np.searchsorted(srt, nb_tracks)
         loc = np.minimum(loc, tracks_now.size - 1)
         hit = srt[loc] == nb_tracks
-        if not hit.any():
+        n_hit = np.count_nonzero(hit)
+        if not n_hit:
             return None
         r, t = rigid_transform(nb_positions[hit], pos_now[order[loc[hit]]])
         sigma = self.sigma_min + self.gain * val_error
-        if hit.sum() < nb_tracks.size:
+        if n_hit < nb_tracks.size:
             sigma *= 2.0  # fewer neighbours than validated with
-        growth = self.growth_translation if hit.sum() == 1 else self.growth
+        growth = self.growth_translation if n_hit == 1 else self.growth
         sigma += growth * dt_frames / self.rate
         return r @ position + t, float(sigma)
