@@ -158,14 +158,12 @@ class QtmSource:
             self.frames_received += 1
             self._streamed = True
             self._take_running = True
-            if self.params.lossless:
-                # Never dropped: reading pauses at half the queue, and what one socket read
-                # already holds (a few hundred frames at most) may overfill it a little.
-                self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component), droppable=False)
-                if len(self.queue) >= self.queue.maxsize // 2:
-                    self._pause_reading()
-            else:
-                self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component))
+            # Lossless: never dropped; reading pauses at half the queue, and what one socket
+            # read already holds (a few hundred frames at most) may overfill it a little.
+            lossless = self.params.lossless
+            self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component), droppable=not lossless)
+            if lossless and len(self.queue) >= self.queue.maxsize // 2:
+                self._pause_reading()
         except Exception:  # noqa: BLE001 - an exception here would tear qtm-rt down
             pass
 

@@ -151,3 +151,23 @@ def test_generic_stage_checks():
     frames = body_stream(300, markers=8, fragment_every=60, gap=5, n_jitter=1).frames
     check_stage(Stitch, frames)
     check_memory_bounded(Stitch, lambda n: cheap_stream(n), short=1000, long=4000)
+
+
+def test_a_track_that_turned_out_to_be_noise_is_deleted_not_kept_lost():
+    """clean_motion's flag is for good: a track made only of that tracklet is forgotten,
+    while a marker that merely disappears is kept as a lost track to join later."""
+    pos = np.array([[0.0, 0, 0], [600, 0, 0]])
+
+    def lost_tracklets(last_flags):
+        st = build_stage("stitch", {}, StageContext())
+        for n in range(1, 11):  # two tracks, long enough to be join targets
+            st.step(Frame(n, n * 10_000, pos + [n, 0, 0], np.array([0, 1])))
+        st.step(Frame(11, 110_000, pos + [11, 0, 0], np.array([0, 1]), flags=last_flags))
+        st.step(Frame(12, 120_000, pos[:1] + [12, 0, 0], np.array([0])))
+        return sorted(t.tracklet for t in st.store.lost.values()), len(st.store.tracks)
+
+    # id 1 flagged as abnormal motion, then gone: not a lost marker any more
+    assert lost_tracklets(np.array([0, Flag.ABNORMAL_MOTION], np.uint16)) == ([], 1)
+    # id 1 flagged for another reason (overlap can pass): kept lost; so is a plain disappearance
+    assert lost_tracklets(np.array([0, Flag.OVERLAP], np.uint16)) == ([1], 2)
+    assert lost_tracklets(np.zeros(2, np.uint16)) == ([1], 2)

@@ -45,12 +45,11 @@ class CleanOutliers(Stage):
         p: CleanOutliersParams = self.params  # type: ignore[assignment]
         self.table = TrajectoryTable.forgetting_after(p.forget_after_s, self.context.rate)
 
-    def _reference(self, pos: np.ndarray, age: np.ndarray) -> np.ndarray:
+    def _reference(self, pos: np.ndarray, old: np.ndarray, enough_old: bool) -> np.ndarray:
         p: CleanOutliersParams = self.params  # type: ignore[assignment]
         if p.reference == "origin":
             return np.zeros(3)
-        old = age >= p.min_age_frames
-        base = pos[old] if np.count_nonzero(old) >= p.min_points else pos
+        base = pos[old] if enough_old else pos
         # Median per axis (a sort of a few dozen rows is cheaper than np.median's machinery).
         srt = np.sort(base, axis=0)
         k = srt.shape[0]
@@ -71,12 +70,13 @@ class CleanOutliers(Stage):
             age[has_id] = self.table["count"][rows]
         if idx.size < p.min_points:
             return frame
-        d = np.sqrt(((pos - self._reference(pos, age)) ** 2).sum(1))
+        old = age >= p.min_age_frames  # long-lived points: mostly markers
+        enough_old = np.count_nonzero(old) >= p.min_points
+        d = np.sqrt(((pos - self._reference(pos, old, enough_old)) ** 2).sum(1))
         if not np.count_nonzero(d > p.min_distance_mm):
             return frame  # nothing beyond the floor: nothing can be flagged
         out = np.zeros(idx.size, bool)
-        old = age >= p.min_age_frames
-        profile = old if np.count_nonzero(old) >= p.min_points else np.ones(idx.size, bool)
+        profile = old if enough_old else np.ones(idx.size, bool)
         for _ in range(p.max_iter):
             rest = d[profile & ~out]
             if rest.size < p.min_points:
