@@ -75,6 +75,7 @@ class Pipeline:
             self._key(n + i, s) + " (after publish)": StageTimer(timing_window) for i, s in enumerate(self.monitors)
         }
         self.frames_processed = 0
+        self._last_number: int | None = None  # the last frame number stepped (see step)
 
     @staticmethod
     def _key(i: int, stage: Stage) -> str:
@@ -100,12 +101,19 @@ class Pipeline:
         for s in self.stages + self.monitors:
             s.reset()
         self.frames_processed = 0
+        self._last_number = None
 
     def on_rate_change(self, rate: float) -> None:
         for s in self.stages + self.monitors:
             s.on_rate_change(rate)
 
     def step(self, frame: Frame) -> Frame:
+        # Frame numbers going backwards mean a new stream (a replay looped, a take restarted):
+        # every stage starts over, also those whose state looks at track ids rather than
+        # frame numbers (pelvis, labeller), or the old stream's state mislabels the new one.
+        if self._last_number is not None and frame.number <= self._last_number:
+            self.reset()
+        self._last_number = frame.number
         clock = time.perf_counter_ns
         for (key, timer), stage in zip(self.timers.items(), self.stages):
             t0 = clock()
