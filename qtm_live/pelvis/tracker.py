@@ -59,10 +59,9 @@ class TrackerConfig:
     translation_max_gap_frames: int = 100
     travel_min_speed_mm_s: float = 400.0
     travel_weight: float = 0.3
-    # Weigh the sides (template, labels, travel) every 4th frame of a found pelvis: 25 Hz is
-    # ample for a body that turns a few times a second (bench_pelvis: the same figures on all
-    # 116 cases as every 2nd frame) and it is most of the stage's cost.
-    side_every: int = 4
+    # Weigh the sides (template, labels, travel) every 2nd frame of a found pelvis. Every 4th
+    # gave the same bench_pelvis figures but twice the wrong labels after a replay loops.
+    side_every: int = 2
     use_majority_axis: bool = True
     majority_axis_max_points: int = 25
     size_range: tuple[float, float] = (1.0, 1.0)
