@@ -21,7 +21,7 @@ from qtm_live.frame_queue import DropOldestQueue
 from qtm_live.markerset import MarkerSet
 from qtm_live.pipeline import Pipeline
 from qtm_live.session import Revision, SessionInfo, Sink, Stats
-from qtm_live.source_events import SessionStarted, SourceFinished, TakeEnded
+from qtm_live.source_events import SessionStarted, SourceFinished, TakeEnded, TakeStarted
 
 log = logging.getLogger(__name__)
 
@@ -199,6 +199,9 @@ class Runtime:
                     log.info("take ended: %s", item.reason)
                     if stop_on_take_end:
                         return f"take ended ({item.reason})"
+                elif isinstance(item, TakeStarted):
+                    log.info("take started again (%s): the pipeline starts over", item.reason)
+                    self.pipeline.reset()
                 elif isinstance(item, SourceFinished):
                     return item.reason
         finally:

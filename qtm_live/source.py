@@ -33,7 +33,7 @@ from qtm_live.frame import Frame
 from qtm_live.frame_queue import DropOldestQueue
 from qtm_live.rt.codec import COMPONENT_NAMES, ComponentType, PacketReader, decode_data
 from qtm_live.rt.params_xml import TakeParameters, parse_parameters_xml
-from qtm_live.source_events import SessionStarted, SourceFinished, TakeEnded
+from qtm_live.source_events import SessionStarted, SourceFinished, TakeEnded, TakeStarted
 
 log = logging.getLogger(__name__)
 
@@ -189,6 +189,8 @@ class QtmSource:
                 self._take_running = False
                 self.queue.put_nowait(TakeEnded(name), droppable=False)
             elif name in ("EventRTfromFileStarted", "EventCaptureStarted", "EventConnected"):
+                if self.state == "streaming" and name != "EventConnected":
+                    self.queue.put_nowait(TakeStarted(name), droppable=False)
                 self._take_running = True
                 self._last_packet_ns = time.perf_counter_ns()
             elif name == "EventQTMShuttingDown":

@@ -24,6 +24,14 @@ class TakeEnded:
 
 
 @dataclass(frozen=True)
+class TakeStarted:
+    """The server started a take while we were streaming (a looped file starting over):
+    what follows is a new stream, even though frame numbers go on."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
 class SourceFinished:
     """The source will deliver nothing more (stopped by the user or gave up)."""
 

@@ -125,6 +125,7 @@ class Player:
             if frame is None and self.loop and not self.source.realtime:
                 self.loops += 1
                 self.source.rewind()
+                self.sink.playback_started(self.started_event)  # the file starts over, as QTM says
                 frame = await self.source.next_frame()
             if frame is None:
                 self._stop(notify=True)

@@ -125,3 +125,41 @@ async def test_live_source_falling_behind_drops_oldest_and_counts(shared_c3d):
     dropped = app.source.queue.dropped
     assert dropped > 0
     assert len(sink.frames) + dropped == app.source.frames_received
+
+
+async def test_a_looping_replay_labels_every_loop_as_the_first():
+    """The replay says RTfromFileStarted when its file starts over; the source passes that on
+    and the pipeline starts over, so every loop labels as the first did (frame numbers go on)."""
+    import asyncio
+    from pathlib import Path
+
+    from qtm_live.pipeline import load_pipeline_config
+
+    rec = read_c3d(Path(__file__).parent / "data" / "synth_d02_front_crawl.c3d").slice_frames(0, 300)
+    ctx = StageContext(rate=rec.rate)
+    pipeline = Pipeline.from_config(load_pipeline_config(), ctx)
+    app = LiveApp(LiveOptions(replay_recording=rec, speed=None, loop=True, ws=False, console=False), pipeline, ctx)
+    sink = CollectSink()
+    await app.start()
+    app.runtime.sinks.append(sink)
+    run = asyncio.create_task(app.run())
+    try:
+        for _ in range(600):
+            if len(sink.frames) >= 2 * rec.n_frames + 10:
+                break
+            await asyncio.sleep(0.05)
+    finally:
+        await app.source.stop()
+        await asyncio.gather(run, return_exceptions=True)
+        await app.close()
+    frames = sink.frames
+    start = frames[0].number
+    by_loop = {}
+    for f in frames:
+        loop, i = divmod(f.number - start, rec.n_frames)
+        by_loop.setdefault(loop, {})[i] = f.labels
+    assert len(by_loop.get(1, {})) > 200  # the second loop arrived
+    first, second = by_loop[0], by_loop[1]
+    common = sorted(set(first) & set(second))
+    same = sum(np.array_equal(first[i], second[i]) for i in common)
+    assert same == len(common)
