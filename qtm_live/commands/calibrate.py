@@ -2,7 +2,7 @@
 
 Measures the subject's segment geometry from a trial labelled with the marker set's 21 names
 and fine-tunes the network on augmented copies of it (labeller.calibrate): a fixed number of
-steps, deterministic under --seed, about 10-15 s here; --seconds is only a safety limit.
+steps, deterministic under --seed, about 5 s here; --seconds is only a safety limit.
 Pass the result to the labeller as its checkpoint for later sessions.
 """
 
