@@ -12,8 +12,11 @@ and a frame with 0 points (both in every loop of the take). Recovery = time from
 a restart: from the moment the server is back) to the first frame a healthy client receives
 with at least 80 % of the usual number of labelled markers (the median over the 100 frames the
 client received before the fault: the take's own count varies with the action).
-Determinism: the first loop's labels as received by a client equal `label_recording`'s (run
-in a child process, in parallel with the live run, so it neither delays it nor adds to its RSS).
+Determinism: the labels a client receives equal `label_recording`'s on the same frames (run in
+a child process, in parallel with the live run, so it neither delays it nor adds to its RSS),
+in every loop of the first session (up to the first kill): a looping replay starts a new take
+at each loop, and the pipeline starts over with it. The client keeps a checksum per frame, not
+the labels, so the comparison costs no memory over an hour.
 `--quick`: a 6 s take looped 3 times (every fault still injected); its memory slope is
 warm-up only and is printed as such.
 """
@@ -28,6 +31,7 @@ import random
 import sys
 import time
 import weakref
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -129,12 +133,17 @@ class Client:
         self.sessions = 0
         self.first_loop: dict[int, frozenset] = {}
         self.keep_first = keep_first
+        self._digest = np.zeros(capacity, np.int64)  # labels_digest per logged frame
         self.stats: dict = {}
         self.task: asyncio.Task | None = None
 
     @property
     def log(self) -> np.ndarray:
         return self._log[: self.n]
+
+    @property
+    def digests(self) -> np.ndarray:
+        return self._digest[: self.n]
 
     async def run(self):
         import websockets
@@ -151,7 +160,9 @@ class Client:
                             labelled = [(k, v["id"]) for k, v in markers.items() if v and v["status"] == "measured"]
                             if self.n == len(self._log):
                                 self._log = np.concatenate([self._log, np.zeros_like(self._log)])
+                                self._digest = np.concatenate([self._digest, np.zeros_like(self._digest)])
                             self._log[self.n] = (t, self.session, msg["frame"], len(labelled))
+                            self._digest[self.n] = labels_digest(labelled)
                             self.n += 1
                             if self.sessions == 1 and len(self.first_loop) < self.keep_first:
                                 self.first_loop.setdefault(msg["frame"], frozenset(labelled))
@@ -217,6 +228,12 @@ def restart_recovery(f: dict, times: np.ndarray, sessions: np.ndarray, good: np.
     f["relabel_s"] = round(float(times[first_ok] - times[first_new]), 3)
     f["relabel_frames"] = int(new[first_new:first_ok].sum())
     f["recovery_s"] = round(f["reconnect_s"] + f["relabel_s"], 3)
+
+
+def labels_digest(labelled) -> int:
+    """A checksum of one frame's (label, point) pairs that is the same in every process
+    (Python's own hash of strings is salted per process)."""
+    return zlib.crc32(repr(sorted(labelled)).encode())
 
 
 def offline_labels(take_s: float, config_path: str | None) -> dict[int, frozenset]:
@@ -464,6 +481,18 @@ async def main_async(a) -> dict:
         if fi in off:
             compared += 1
             mismatched += labs != off[fi]
+    # every loop of the first session (before the first kill), by checksum
+    off_digest = {fi: labels_digest(labs) for fi, labs in off.items()}
+    hlog, hdig = healthy[0].log, healthy[0].digests
+    first_session = hlog[:, 1] == hlog[0, 1] if len(hlog) else np.zeros(0, bool)
+    all_compared = all_differing = 0
+    loops_seen: set[int] = set()
+    for no, dig in zip(hlog[first_session, 2].astype(np.int64).tolist(), hdig[first_session].tolist()):
+        fi = (no - base_no) % loop_len
+        if fi in off_digest:
+            all_compared += 1
+            all_differing += dig != off_digest[fi]
+            loops_seen.add((no - base_no) // loop_len)
 
     return {
         "frames_processed": delivered,
@@ -497,7 +526,9 @@ async def main_async(a) -> dict:
         "clients_left_in_hub_at_end": hub_clients,
         "closed_rt_servers_still_alive": f"{closed_alive} of {len(servers)}",
         "faults": faults,
-        "determinism": {"frames_compared": compared, "frames_differing": mismatched},
+        "determinism": {"frames_compared": compared, "frames_differing": mismatched,
+                        "all_loops_frames_compared": all_compared, "all_loops_frames_differing": all_differing,
+                        "all_loops_loops": len(loops_seen)},
     }
 
 
@@ -543,7 +574,10 @@ def main(argv=None) -> dict:
     print(f"  RT servers started {res['closed_rt_servers_still_alive'].split(' of ')[1]}, still in memory after close: "
           f"{res['closed_rt_servers_still_alive'].split(' of ')[0]}")
     print(f"  healthy clients got {res['healthy_clients_frames']} frames over {res['healthy_clients_sessions']} sessions")
-    print(f"  determinism: {res['determinism']['frames_differing']} of {res['determinism']['frames_compared']} first-loop frames differ from an offline run")
+    det = res["determinism"]
+    print(f"  determinism: {det['frames_differing']} of {det['frames_compared']} first-loop frames differ from an "
+          f"offline run; over the first session's {det['all_loops_loops']} loops, {det['all_loops_frames_differing']} "
+          f"of {det['all_loops_frames_compared']} frames (checksums)")
     for f in res["faults"]:
         rec = "not recovered" if f["recovery_s"] is None else f"recovered in {f['recovery_s']:.3f} s"
         if "reconnect_s" in f:

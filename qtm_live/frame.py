@@ -145,7 +145,7 @@ class Frame:
         if meta_update:
             merged = dict(changes.pop("meta", self.meta))
             merged.update(meta_update)
-            changes["meta"] = merged
+            changes["meta"] = MappingProxyType(merged)  # a fresh dict: no second copy
         if "positions" in changes or "ids" in changes:
             return dataclasses.replace(self, **changes)
         new = object.__new__(Frame)

@@ -74,7 +74,6 @@ class CleanMotion(Stage):
             return frame
         t = self.table
         rows = t.update(n_now, frame.ids[idx], frame.positions[idx])
-        consec = t.consecutive(rows, n_now)
         s = self._stride
         h = t["hist"][rows][:, :: s].astype(np.float64)  # samples s frames apart, newest first
         # Velocity, acceleration, jerk as finite differences of the newest consecutive
@@ -84,7 +83,10 @@ class CleanMotion(Stage):
         np.copyto(h, 0.0, where=np.isnan(h))
         d = _DIFFERENCES @ h
         inst = np.sqrt(np.add.reduce(d * d, axis=-1)) * self._scales
-        have = consec[:, None] >= self._need
+        # A derivative needs its oldest sample on the frame it should be (history frames fall
+        # strictly, so the samples between are there too).
+        back = self._need - 1
+        have = t["hist_frame"][rows][:, back] == n_now - back
         inst[~have] = 0.0
         sums = t["sums"]
         counts = t["counts"]

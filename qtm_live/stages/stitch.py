@@ -133,6 +133,7 @@ class Stitch(Stage):
                 self._rigid[m] = rigid[seg]
         self._labels = ms.labels
         self._active_tracklets = np.zeros(0, np.int64)
+        self._active_sorted = np.zeros(0, np.int64)  # the same ids, sorted
         self._active_tracks = np.zeros(0, np.int64)
         self._prev: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None  # number, tracks, labels, pos
         self._joined: dict[int, Track] = {}  # tracks with a join that may still be revised
@@ -255,24 +256,33 @@ class Stitch(Stage):
         store, table = self.store, self.store.table
         idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         ids = frame.ids[idx]
-        pos = frame.positions[idx].astype(np.float64)
-        rows = table.update(n, ids, frame.positions[idx])
+        pos32 = frame.positions[idx]
+        pos = pos32.astype(np.float64)
+        rows = table.update(n, ids, pos32)
         res = frame.residuals[idx]
         has_res = res >= 0
-        table["res_sum"][rows[has_res]] += res[has_res]
-        table["res_n"][rows[has_res]] += 1
+        if np.count_nonzero(has_res) == has_res.size:  # the usual case: every residual known
+            table["res_sum"][rows] += res
+            table["res_n"][rows] += 1
+        else:
+            table["res_sum"][rows[has_res]] += res[has_res]
+            table["res_n"][rows[has_res]] += 1
         revisions: list[TrackRevision] = []
         joins_out: list[tuple[int, int, int, float]] = []
 
-        # 1. Losses: tracklets active last frame that are not usable now.
-        ids_sorted = np.sort(ids)
-        if self._active_tracklets.size:
-            gone = ~_member(self._active_tracklets, ids_sorted)
+        # 1. Losses: tracklets active last frame that are not usable now. Most frames have
+        # the same usable tracklets as the last: no loss, no birth, no resumption.
+        active = self._active_tracklets
+        same = active.shape == ids.shape and not np.count_nonzero(active != ids)
+        track_of = table["track"][rows]
+        if not same:
+            ids_sorted = np.sort(ids)
+            gone = ~_member(active, ids_sorted) if active.size else np.zeros(0, bool)
             if np.count_nonzero(gone):
                 flagged_ids = frame.ids[~frame.usable]
                 # clean_motion's flag is for good (noise does not turn into a marker by living on)
                 noise_ids = frame.ids[(frame.flags & np.uint16(Flag.ABNORMAL_MOTION)) != 0]
-                for tracklet, tid in zip(self._active_tracklets[gone].tolist(), self._active_tracks[gone].tolist()):
+                for tracklet, tid in zip(active[gone].tolist(), self._active_tracks[gone].tolist()):
                     track = store.tracks.get(tid)
                     if track is None or track.tracklet != tracklet or track.lost:
                         continue
@@ -288,21 +298,23 @@ class Stitch(Stage):
                     if row < 0:
                         continue
                     track.n_frames += int(table["count"][row])
-                    track.loss = self._make_loss(track, row)
-                    if self.initiator.joinable(track):
-                        store.mark_lost(track)
-                        self.deleter.watch(track)
-                    else:
+                    if not self.initiator.joinable(track):
                         self._delete(track)  # too short to be continued: forget it now
-        # Resumptions: a lost track's own tracklet id came back after a gap.
-        track_of = table["track"][rows]
-        if store.lost:
-            lost_ids = np.sort(np.fromiter(store.lost.keys(), np.int64, len(store.lost)))
-            for i in np.flatnonzero(_member(track_of, lost_ids)).tolist():
-                track = store.lost.get(int(track_of[i]))
-                if track is not None and track.tracklet == int(ids[i]):
-                    track.n_frames -= int(table["count"][rows[i]]) - 1  # counted again at its next loss
-                    store.mark_found(track)
+                        continue
+                    track.loss = self._make_loss(track, row)
+                    store.mark_lost(track)
+                    self.deleter.watch(track)
+                track_of = table["track"][rows]
+            # Resumptions: a lost track's own tracklet id came back after a gap (so it is new
+            # this frame: a tracklet usable last frame cannot belong to a lost track).
+            if store.lost:
+                back = np.flatnonzero(~_member(ids, self._active_sorted))
+                for i in back[track_of[back] >= 0].tolist():
+                    track = store.lost.get(int(track_of[i]))
+                    if track is not None and track.tracklet == int(ids[i]):
+                        track.n_frames -= int(table["count"][rows[i]]) - 1  # counted again at its next loss
+                        store.mark_found(track)
+            self._active_sorted = ids_sorted
 
         # 2. Give up lost tracks that are too old (or too short to ever be joined).
         for track in self.deleter.expired(store.lost, n):
@@ -389,13 +401,13 @@ class Stitch(Stage):
         out_tracks[idx] = track_of
         out_conf = np.zeros(len(frame), np.float32)
         out_conf[idx] = table["conf"][rows]
-        self._active_tracklets = ids.copy()
-        self._active_tracks = track_of.copy()
+        self._active_tracklets = ids  # fresh arrays (fancy-indexed), never written to
+        self._active_tracks = track_of
         if self.params.use_segments:  # type: ignore[attr-defined]
             labels_prev = labels_now if labels_now is not None else self._labels_now(frame, idx, track_of)
         else:
             labels_prev = np.full(idx.size, -1, np.int64)
-        self._prev = (n, track_of.copy(), labels_prev, pos)
+        self._prev = (n, track_of, labels_prev, pos)
         meta: dict = {"stitch": {"joins": joins_out, "confidence": out_conf}}
         if revisions:
             meta["revisions"] = list(frame.meta.get("revisions", [])) + revisions

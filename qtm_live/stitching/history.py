@@ -153,17 +153,19 @@ class TrajectoryTable:
         table's rows do not move)."""
         rows = self.rows_of(ids)
         unknown = (rows < 0).nonzero()[0]
+        if unknown.size > 1:
+            unknown = unknown[np.argsort(ids[unknown])]  # ids are unique: a sort, not np.unique
         if unknown.size:
-            order = np.argsort(ids[unknown])  # ids are unique: a sort, not np.unique
-            rows[unknown[order]] = self._insert(ids[unknown[order]], frame_number)
+            rows[unknown] = self._insert(ids[unknown], frame_number)
         rows.flags.writeable = False
         return rows
 
     def consecutive(self, rows: np.ndarray, frame_number: int) -> np.ndarray:
         """How many of the newest history samples of each row are on consecutive frames
         ending at `frame_number` (0..K)."""
-        ok = self._store["hist_frame"][rows] == frame_number - self._back
-        return np.count_nonzero(np.logical_and.accumulate(ok, axis=1), axis=1)  # leading Trues per row
+        # History frames fall strictly from newest to oldest, so once sample j is older than
+        # frame_number - j every later one is too: the matches are exactly the leading run.
+        return np.add.reduce(self._store["hist_frame"][rows] == frame_number - self._back, axis=1)
 
 
 def removed_meta(frame_meta: Any, stage: str, ids: np.ndarray, reasons: list[str] | np.ndarray) -> dict:

@@ -84,7 +84,7 @@ def rigid_transform_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray,
     """`rigid_transform` for one source set (k, 3) and many targets (m, k, 3) at once:
     rotations (m, 3, 3) and translations (m, 3)."""
     m, k = dst.shape[0], src.shape[0]
-    cs, cd = src.mean(0), dst.mean(1)
+    cs, cd = src.sum(0) / k, dst.sum(1) / k  # the means, without np.mean's Python layer
     eye = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
     if k == 1:
         return eye, cd - cs
@@ -94,7 +94,8 @@ def rigid_transform_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray,
         w = b[:, 1] - b[:, 0]
         u = u / max(np.linalg.norm(u), 1e-9)
         w = w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-9)
-        axis = np.cross(u[None, :], w)
+        axis = np.stack([u[1] * w[:, 2] - u[2] * w[:, 1], u[2] * w[:, 0] - u[0] * w[:, 2],
+                         u[0] * w[:, 1] - u[1] * w[:, 0]], axis=1)  # u x w (np.cross costs more)
         s_ = np.linalg.norm(axis, axis=1)
         c = w @ u
         kk = axis / np.maximum(s_, 1e-12)[:, None]
@@ -114,6 +115,15 @@ def rigid_transform_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray,
     dm[:, 2, 2] = d
     r = v @ dm @ np.transpose(u_, (0, 2, 1))
     return r, cd - r @ cs
+
+
+def _spread(n: int, c: int) -> np.ndarray:
+    """np.linspace(0, n - 1, c).astype(int), the same floats, without linspace's overhead."""
+    if c == 1:
+        return np.zeros(1, np.int64)
+    y = np.arange(c) * ((n - 1) / (c - 1))
+    y[-1] = n - 1
+    return y.astype(np.int64)
 
 
 class SegmentPredictor:
@@ -217,7 +227,7 @@ class NeighbourPredictor:
             both = both[both != t0]
             if both.size == 0:
                 break
-            pick = both[np.linspace(0, both.size - 1, min(self.n_check, both.size)).astype(int)]
+            pick = both[_spread(both.size, min(self.n_check, both.size))]
             r, t = rigid_transform_batch(src, ring[pick][:, nb])
             pred = r @ own[t0] + t
             err = float(np.sqrt(np.mean(((pred - own[pick]) ** 2).sum(1))))
