@@ -17,6 +17,8 @@ tracker as they arrive:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from qtm_live.pelvis.reference import PelvisReference, triangle_axes
@@ -30,18 +32,61 @@ def body_axes(
 
 
 def _hypothesis_axes(apex: np.ndarray, w1: np.ndarray, w2: np.ndarray) -> np.ndarray:
-    """(2, 3, 3) triangle axes under W1-left and W1-right (before the subject's tilt)."""
-    return triangle_axes(np.stack([apex, apex]), np.stack([w1, w2]), np.stack([w2, w1]))
+    """(2, 3, 3) triangle axes under W1-left and W1-right (before the subject's tilt).
+
+    One triangle's axes in plain floats (numpy's per-call cost dominates on 3-vectors); the
+    second hypothesis swaps the waists, which in IEEE arithmetic negates y (w2 - w1 is exactly
+    -(w1 - w2)) and hence z, and leaves x unchanged: the same numbers `triangle_axes` gives on
+    the stacked pair, bit for bit."""
+    sx, sy, sz = apex.tolist()
+    lx, ly, lz = w1.tolist()
+    rx, ry, rz = w2.tolist()
+    yx, yy, yz = lx - rx, ly - ry, lz - rz
+    n = math.sqrt(yx * yx + yy * yy + yz * yz)
+    yx, yy, yz = yx / n, yy / n, yz / n
+    fx, fy, fz = 0.5 * (lx + rx) - sx, 0.5 * (ly + ry) - sy, 0.5 * (lz + rz) - sz
+    d = fx * yx + fy * yy + fz * yz
+    xx, xy, xz = fx - d * yx, fy - d * yy, fz - d * yz
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / n, xy / n, xz / n
+    zx, zy, zz = xy * yz - xz * yy, xz * yx - xx * yz, xx * yy - xy * yx
+    return np.array(
+        [
+            [[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]],
+            [[xx, -yx, -zx], [xy, -yy, -zy], [xz, -yz, -zz]],
+        ]
+    )
 
 
-def _scores(points, centre, raw_axes, tilt, offset, template, cap_mm) -> np.ndarray:
-    """(2,) template scores of the hypotheses W1-left and W1-right: mean over template markers
-    of the distance from the predicted position to the nearest point, capped."""
-    axes = raw_axes @ tilt.T  # (2, 3, 3)
-    pred = centre + np.einsum("kj,hij->hki", template - offset, axes)
+class _TemplateCache:
+    """What body_fit_scores derives from a reference on every call, derived once per reference
+    (the tracker's reference never changes): the template rows without STOM for the decoy test."""
+
+    def __init__(self, ref: PelvisReference) -> None:
+        self.ref = ref
+        self.keep = np.array([n != "STOM" for n in ref.template_names], bool)
+        self.keep_idx = np.flatnonzero(self.keep)
+        self.k = len(ref.template)
+        self.zeros = np.zeros(3)
+
+
+_CACHE: dict[int, _TemplateCache] = {}
+
+
+def _cache(ref: PelvisReference) -> _TemplateCache:
+    c = _CACHE.get(id(ref))
+    if c is None or c.ref is not ref:
+        if len(_CACHE) > 64:  # references are made per stage reset: keep the dict bounded
+            _CACHE.clear()
+        c = _CACHE[id(ref)] = _TemplateCache(ref)
+    return c
+
+
+def _nearest(points: np.ndarray, pred: np.ndarray, cap_mm: float) -> np.ndarray:
+    """(h, k) distance from each predicted template marker to the nearest point, capped."""
     diff = pred[:, :, None, :] - points[None, None, :, :]
-    d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))  # (2, k)
-    return np.minimum(d, cap_mm).mean(axis=1)
+    d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))
+    return np.minimum(d, cap_mm)
 
 
 def body_fit_scores(
@@ -64,27 +109,40 @@ def body_fit_scores(
       SPINE (the STOM / waist triangle is the one near-copy of the pelvis on the body);
       positive: decoy. The STOM template marker is left out of both of its scores.
     `points` are the other usable points of the frame (pelvis excluded); `size` scales the
-    template to the subject."""
+    template to the subject.
+
+    Per frame this runs every other frame of a tracked pelvis, so it is written for few numpy
+    calls: the real hypotheses' predicted markers are made once (the decoy test's real score
+    is the same distances without STOM), and the real and decoy predictions share one nearest
+    point search."""
     if len(points) == 0:
         return 0.0, cap_mm, -np.inf
+    c = _cache(ref)
     centre = (s + w1 + w2) / 3.0
     raw = _hypothesis_axes(s, w1, w2)
-    if len(ref.template):
-        sc = _scores(points, centre, raw, ref.tilt, np.zeros(3), ref.template * size, cap_mm)
+    with_decoy = ref.decoy_tilt is not None
+    if not c.k and not with_decoy:
+        return 0.0, cap_mm, -np.inf
+    # Predicted template markers under each hypothesis (h, k, 3): real, then the decoy's.
+    pred = centre + np.einsum("kj,hij->hki", ref.template * size - c.zeros, raw @ ref.tilt.T)
+    if with_decoy:
+        tmpl = ref.template[c.keep] * size
+        pred_decoy = centre + np.einsum(
+            "kj,hij->hki", tmpl - ref.decoy_offset * size, raw @ ref.decoy_tilt.T
+        )
+        d = _nearest(points, np.concatenate([pred, pred_decoy], axis=1), cap_mm)
+        real_d, decoy_d = d[:, : c.k], d[:, c.k :]
+    else:
+        real_d = _nearest(points, pred, cap_mm)
+    if c.k:
+        sc = real_d.mean(axis=1)
         evidence, best = float(sc[1] - sc[0]), float(sc.min())
     else:
         evidence, best = 0.0, cap_mm
-    return evidence, best, _decoy(points, centre, raw, ref, cap_mm, size)
-
-
-def _decoy(points, centre, raw, ref: PelvisReference, cap_mm: float, size: float) -> float:
-    if ref.decoy_tilt is None:
-        return -np.inf
-    keep = np.array([n != "STOM" for n in ref.template_names])
-    tmpl = ref.template[keep] * size
-    real = _scores(points, centre, raw, ref.tilt, np.zeros(3), tmpl, cap_mm).min()
-    decoy = _scores(points, centre, raw, ref.decoy_tilt, ref.decoy_offset * size, tmpl, cap_mm).min()
-    return float(real - decoy)
+    if not with_decoy:
+        return evidence, best, -np.inf
+    real = real_d[:, c.keep_idx].mean(axis=1).min()
+    return evidence, best, float(real - decoy_d.mean(axis=1).min())
 
 
 def labelled_evidence(
