@@ -98,3 +98,34 @@ def test_staggered_states_equal_the_window_since_their_restart():
                 logits, _ = net(x[k][:, births[k] + start : t + 1])
             ref = torch.softmax(logits[0, -1], dim=-1).numpy()
             np.testing.assert_allclose(out[j], ref, atol=1e-5, err_msg=f"track {k} step {t}")
+
+
+def test_state_rows_survive_growth_and_are_clean_after_reuse():
+    """More tracks than the initial 64 state rows (the state arrays grow mid-stream) and
+    forgotten tracks whose rows go to newcomers: every output still equals running the
+    network on the frames since its state's restart, so no state leaks between rows."""
+    torch.manual_seed(2)
+    w = 6
+    cfg = ModelConfig(n_inputs=3, n_classes=3, hidden=4, layers=2, dropout=0.0, fc=4, k=1, window=w)
+    net = LabellerNet(cfg).eval()
+    t_len = 14
+    births = {k: (0 if k < 40 else 5) for k in range(90)}  # 50 more tracks arrive at step 5
+    births.update({k: 9 for k in range(100, 120)})  # newcomers after 20 tracks are forgotten
+    x = {k: torch.randn(1, t_len, 3) for k in births}
+    inc = IncrementalLSTM(net)
+    half = w // 2
+    for t in range(t_len):
+        if t == 8:
+            inc.forget(list(range(20)))
+        keys = np.array([k for k, b in births.items() if t >= b and not (k < 20 and t >= 8)])
+        out = inc.step(keys, np.concatenate([x[k][0, t : t + 1].numpy() for k in keys]))
+        for j, k in enumerate(keys.tolist()):
+            a = t - births[k]
+            age0 = a % w
+            age1 = (a - half) % w if a >= half else -1
+            start = a - max(age0, age1)
+            with torch.no_grad():
+                logits, _ = net(x[k][:, births[k] + start : t + 1])
+            ref = torch.softmax(logits[0, -1], dim=-1).numpy()
+            np.testing.assert_allclose(out[j], ref, atol=1e-5, err_msg=f"track {k} step {t}")
+    assert inc.slots.capacity > 64

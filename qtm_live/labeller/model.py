@@ -64,33 +64,28 @@ class LabellerNet(nn.Module):
         return self.head(self.drop(out)), state
 
 
-def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Matrix product through torch: it honours torch.set_num_threads, whereas numpy's BLAS
-    spawns a thread per core, which on a shared machine costs more than the product."""
-    return torch.mm(torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(b)).numpy()
+def _addmm(c: torch.Tensor, a: np.ndarray, b: torch.Tensor) -> np.ndarray:
+    """c + a @ b through torch (one call; the same bits as `torch.mm(a, b) + c`: MKL adds
+    the product to c once). `a` may be a row-strided view (a column slice of the state array):
+    torch reads it in place as a matrix with a leading dimension, no copy.
 
-
-def _sigmoid(z: np.ndarray) -> np.ndarray:
-    return 0.5 * (np.tanh(0.5 * z) + 1.0)
-
-
-def _sigmoid_inplace(z: np.ndarray) -> None:
-    """`_sigmoid` written into `z` itself: the same operations in the same order (so the
-    same bits), without the three temporaries."""
-    z *= 0.5
-    np.tanh(z, out=z)
-    z += 1.0
-    z *= 0.5
+    Why torch and not numpy: at these sizes (20-60 rows, 123/128 -> 512) numpy's OpenBLAS
+    runs threads (several times the CPU time on a shared machine, measured 300 us against
+    37 us for 40 x 128 x 512); torch's MKL with one thread is at the core's peak."""
+    return torch.addmm(c, torch.from_numpy(a), b).numpy()
 
 
 class IncrementalLSTM:
     """Per-track LSTM states, stepped once per frame for all present tracks together.
 
-    States live in arrays with one row per track (`Slots`): h and c of shape
-    (2, layers, rows, hidden) for the two staggered states, and the track's age in steps.
-    The step is plain numpy (one matrix product per layer, the same arithmetic as
-    torch.nn.LSTM, gate order i, f, g, o): at tens of tracks, torch's per-call overhead
-    costs more than the arithmetic.
+    States live in one float32 array per layer, `hc[layer]` of shape (2 * cap + 1, 2 * hidden):
+    row r (r < cap) is the first staggered state of the track in slot row r, row cap + r its
+    second state, and each row holds h then c side by side, so a frame's gather and scatter
+    of both states are one row take and one row put. The last row (2 * cap) stays zero: a
+    state restarted this step gathers it instead of being zeroed after the gather.
+    The step is numpy with torch for the matrix products (one per layer and input, the same
+    arithmetic as torch.nn.LSTM, gate order i, f, g, o): at tens of tracks, torch's
+    per-call overhead costs more than the elementwise arithmetic.
     """
 
     def __init__(self, net: LabellerNet):
@@ -98,32 +93,50 @@ class IncrementalLSTM:
         self.cfg = net.cfg
         self.window = max(2, int(self.cfg.window))
         sd = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}
+        hid = self.cfg.hidden
         self._w = []
         for layer in range(self.cfg.layers):
-            wi = np.ascontiguousarray(sd[f"lstm.weight_ih_l{layer}"].T)
-            wh = np.ascontiguousarray(sd[f"lstm.weight_hh_l{layer}"].T)
-            b = sd[f"lstm.bias_ih_l{layer}"] + sd[f"lstm.bias_hh_l{layer}"]
+            wi = torch.from_numpy(np.ascontiguousarray(sd[f"lstm.weight_ih_l{layer}"].T))
+            wh = torch.from_numpy(np.ascontiguousarray(sd[f"lstm.weight_hh_l{layer}"].T))
+            b = torch.from_numpy(sd[f"lstm.bias_ih_l{layer}"] + sd[f"lstm.bias_hh_l{layer}"])
             self._w.append((wi, wh, b))
-        self._head = (sd["head.0.weight"].T.copy(), sd["head.0.bias"], sd["head.2.weight"].T.copy(), sd["head.2.bias"])
+        self._head = tuple(
+            torch.from_numpy(np.ascontiguousarray(a))
+            for a in (sd["head.0.weight"].T, sd["head.0.bias"], sd["head.2.weight"].T, sd["head.2.bias"])
+        )
+        # sigmoid(z) = 0.5 * tanh(0.5 z) + 0.5 on the i, f, o columns, tanh on g: one scale,
+        # one tanh and one affine map over all four gates (scaling by 0.5 is exact, so these
+        # are the bits of 0.5 * (tanh(0.5 z) + 1) gate by gate, as before)
+        half = np.full(4 * hid, 0.5, dtype=np.float32)
+        half[2 * hid : 3 * hid] = 1.0
+        self._gate_scale = half
+        self._gate_shift = np.where(half == 0.5, np.float32(0.5), np.float32(0.0)).astype(np.float32)
         self.reset()
 
     def reset(self) -> None:
         self.slots = Slots()
+        self._alloc(self.slots.capacity)
+        self.age = np.zeros(self.slots.capacity, dtype=np.int64)
+
+    def _alloc(self, cap: int) -> None:
         cfg = self.cfg
-        cap = self.slots.capacity
-        # (state, layer, row, hidden): each state's rows of one layer are one contiguous
-        # 2-D array, so a frame's gather and scatter are plain row takes
-        self.h = np.zeros((2, cfg.layers, cap, cfg.hidden), dtype=np.float32)
-        self.c = np.zeros_like(self.h)
-        self.age = np.zeros(cap, dtype=np.int64)
+        self.hc = np.zeros((cfg.layers, 2 * cap + 1, 2 * cfg.hidden), dtype=np.float32)
+        self._cap = cap
 
     def _fit(self) -> None:
-        cap, n = self.slots.capacity, self.h.shape[2]
-        if cap > n:
-            pad = np.zeros((2, self.cfg.layers, cap - n, self.cfg.hidden), dtype=np.float32)
-            self.h = np.concatenate([self.h, pad], axis=2)
-            self.c = np.concatenate([self.c, pad], axis=2)
-            self.age = np.concatenate([self.age, np.zeros(cap - n, dtype=np.int64)])
+        cap, old_cap = self.slots.capacity, self._cap
+        if cap > old_cap:
+            old = self.hc
+            self._alloc(cap)
+            self.hc[:, :old_cap] = old[:, :old_cap]
+            self.hc[:, cap : cap + old_cap] = old[:, old_cap : 2 * old_cap]
+            self.age = np.concatenate([self.age, np.zeros(cap - old_cap, dtype=np.int64)])
+
+    def state(self, which: int, key: int) -> tuple[np.ndarray, np.ndarray]:
+        """(h, c) of shape (layers, hidden) of a track's state `which` (0 or 1), for tests."""
+        r = self.slots.row[int(key)] + which * self._cap
+        hid = self.cfg.hidden
+        return self.hc[:, r, :hid].copy(), self.hc[:, r, hid:].copy()
 
     def forget(self, keys) -> None:
         self.slots.release(keys)
@@ -144,62 +157,62 @@ class IncrementalLSTM:
             return np.zeros((0, cfg.n_classes), dtype=np.float32)
         rows, new = self.slots.rows(keys)
         self._fit()
-        self.age[rows[new]] = 0
+        cap = self._cap
+        if new.any():
+            self.age[rows[new]] = 0
         a = self.age[rows]
-        half = self.window // 2
-        live1 = np.flatnonzero(a >= half)  # tracks whose second state is stepped
-        r1 = rows[live1]
-        m = len(live1)
-        # restart each of the two staggered states every `window` steps, half a window apart
-        z0 = new | ((a % self.window) == 0)
-        z1 = ((a[live1] - half) % self.window) == 0
-        x = np.asarray(feats, dtype=np.float32)
-        inp = None  # layer input per stepped state row: (n + m, F); None = `x` shared
-        for layer, (wi, wh, b) in enumerate(self._w):
-            hprev = np.empty((n + m, hid), dtype=np.float32)
-            cprev = np.empty((n + m, hid), dtype=np.float32)
-            h0, c0, h1, c1 = self.h[0, layer], self.c[0, layer], self.h[1, layer], self.c[1, layer]
-            np.take(h0, rows, axis=0, out=hprev[:n])
-            np.take(c0, rows, axis=0, out=cprev[:n])
-            np.take(h1, r1, axis=0, out=hprev[n:])
-            np.take(c1, r1, axis=0, out=cprev[n:])
-            hprev[:n][z0] = 0.0
-            cprev[:n][z0] = 0.0
-            hprev[n:][z1] = 0.0
-            cprev[n:][z1] = 0.0
-            g = _mm(hprev, wh)
-            if inp is None:
-                xg = _mm(x, wi)
-                xg += b
-                g[:n] += xg
-                g[n:] += xg[live1]
-            else:
-                g += _mm(inp, wi)
-                g += b
-            # gates in place (elementwise): i and f are adjacent columns, one sigmoid for both
-            i_f = g[:, : 2 * hid]
-            gg = g[:, 2 * hid : 3 * hid]
-            o = g[:, 3 * hid :]
-            _sigmoid_inplace(i_f)
-            np.tanh(gg, out=gg)
-            _sigmoid_inplace(o)
-            cl = i_f[:, hid:] * cprev
-            cl += i_f[:, :hid] * gg
-            hl = np.tanh(cl)
-            hl *= o
-            h0[rows] = hl[:n]
-            c0[rows] = cl[:n]
-            h1[r1] = hl[n:]
-            c1[r1] = cl[n:]
-            inp = hl
-        age0 = a % self.window
-        age1 = (a[live1] - half) % self.window
         self.age[rows] = a + 1
-        out = inp[:n].copy()
-        old = age1 > age0[live1]  # the second state has the longer history: read it
-        out[live1[old]] = inp[n:][old]
+        half = self.window // 2
+        age0 = a % self.window  # steps since state 0's restart (0: restarts now; new tracks too)
+        live1 = np.flatnonzero(a >= half)  # tracks whose second state is stepped
+        m = len(live1)
+        put = rows if m == 0 else np.concatenate((rows, rows[live1] + cap))
+        take = np.where(age0 == 0, 2 * cap, rows)
+        if m:
+            age1 = (a[live1] - half) % self.window
+            take = np.concatenate((take, np.where(age1 == 0, 2 * cap, rows[live1] + cap)))
+            xsel = np.concatenate((np.arange(n), live1))
+        x = np.ascontiguousarray(feats, dtype=np.float32)
+        inp = None  # the layer's input per stepped state row (n + m, hidden) after layer 0
+        for layer, (wi, wh, b) in enumerate(self._w):
+            st = self.hc[layer]
+            hcs = st.take(take, axis=0)  # (n + m, 2 hid): h then c of each stepped state
+            if inp is None:
+                xg = _addmm(b, x, wi)  # x W_ih + b once per track, shared by its two states
+                if m:
+                    xg = xg.take(xsel, axis=0)
+            else:
+                xg = _addmm(b, inp, wi)
+            g = _addmm(torch.from_numpy(xg), hcs[:, :hid], wh)
+            g *= self._gate_scale
+            np.tanh(g, out=g)
+            g *= self._gate_scale
+            g += self._gate_shift
+            # c' = f c + i g and h' = o tanh(c'), written over the gathered state (c then h)
+            cl = hcs[:, hid:]
+            cl *= g[:, hid : 2 * hid]
+            ig = g[:, :hid] * g[:, 2 * hid : 3 * hid]
+            cl += ig
+            hl = hcs[:, :hid]
+            np.tanh(cl, out=hl)
+            hl *= g[:, 3 * hid :]
+            st[put] = hcs
+            inp = hl
+        assert inp is not None
+        # read each track from its state with the longer history (the second one, once it
+        # has run longer than the first since their restarts)
+        if m:
+            osel = np.arange(n)
+            older = np.flatnonzero(age1 > age0[live1])
+            osel[live1[older]] = n + older
+            out = inp.take(osel, axis=0)
+        else:
+            out = np.ascontiguousarray(inp)
         w1, b1, w2, b2 = self._head
-        logits = _mm(np.maximum(_mm(out, w1) + b1, 0.0), w2) + b2
+        z = torch.addmm(b1, torch.from_numpy(out), w1)
+        z.relu_()
+        logits = torch.addmm(b2, z, w2).numpy()
         logits -= logits.max(axis=1, keepdims=True)
-        e = np.exp(logits)
-        return e / e.sum(axis=1, keepdims=True)
+        e = np.exp(logits, out=logits)
+        e /= e.sum(axis=1, keepdims=True)
+        return e
