@@ -58,3 +58,22 @@ def test_evidence_weights_by_confidence_and_forgets():
     ev.forget([5])
     mlp, w = ev.mean_logp(keys)
     assert w[0] == 0 and np.allclose(mlp, np.log(1 / 3))
+
+
+def test_add_mean_gives_the_numbers_of_add_then_mean_logp():
+    """The fused per-frame call equals `add` then `mean_logp` bit for bit, over frames with
+    new, continuing, forgotten and repeated keys (a key twice in one frame reads back the
+    row's last write, as `mean_logp` does)."""
+    rng = np.random.default_rng(3)
+    a, b = Evidence(4, decay=0.99), Evidence(4, decay=0.99)
+    for t in range(40):
+        keys = rng.choice(12, size=rng.integers(1, 9), replace=t % 7 == 3)
+        prob = rng.dirichlet(np.ones(4), size=len(keys)).astype(np.float32)
+        rows = a.add(keys, prob)
+        want = a.mean_logp(keys, rows)
+        got = b.add_mean(keys, prob)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        if t % 10 == 9:
+            a.forget(keys[:2].tolist())
+            b.forget(keys[:2].tolist())

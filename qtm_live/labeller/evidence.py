@@ -43,6 +43,42 @@ class Evidence:
         self.weight[rows] = self.decay * self.weight[rows] + conf
         return rows
 
+    def add_mean(self, keys: np.ndarray, prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`add` then `mean_logp` for the same keys in one pass: the sums just updated are
+        divided while at hand, not gathered again (the same numbers as the two calls)."""
+        rows, new = self.slots.rows(keys)
+        if self.slots.capacity > len(self.weight):
+            cap = self.slots.capacity
+            self.sum = np.concatenate([self.sum, np.zeros((cap - len(self.weight), self.n_classes))])
+            self.weight = np.concatenate([self.weight, np.zeros(cap - len(self.weight))])
+        # log(clip(p, eps, 1)) as two in-place bounds (np.clip's wrapper costs more than both)
+        logp = np.maximum(prob, _EPS)
+        np.minimum(logp, 1.0, out=logp)
+        np.log(logp, out=logp)
+        conf = prob.max(axis=1)
+        s = self.sum[rows]
+        w = self.weight[rows]
+        if new.any():
+            s[new] = 0.0
+            w[new] = 0.0
+        s *= self.decay
+        logp *= conf[:, None]
+        s += logp
+        w *= self.decay
+        w += conf
+        self.sum[rows] = s
+        self.weight[rows] = w
+        if len(set(rows.tolist())) < len(rows):
+            # a key given twice: the row keeps the last write, which both must read back
+            s, w = self.sum[rows], self.weight[rows]
+        good = w > 0
+        if good.all():
+            s /= w[:, None]
+            return s, w
+        out = np.full((len(keys), self.n_classes), np.log(1.0 / self.n_classes))
+        out[good] = s[good] / w[good, None]
+        return out, np.where(good, w, 0.0)
+
     def mean_logp(self, keys: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(n, C) confidence-weighted mean log-probability and (n,) evidence weight.
         A track with no evidence yet gets a flat row and weight 0. `rows`: what `add`

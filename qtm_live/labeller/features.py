@@ -12,6 +12,8 @@ single cue of which marker a point is. Features are scaled by training statistic
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,19 +93,36 @@ def frame_features(
             idx = np.take_along_axis(idx, order, axis=1)
         else:
             idx = np.argsort(d2, axis=1)[:, :m]
-        r = pos[idx] - pos[:, None, :]  # (n, m, 3): p_j - p_i for the neighbours j of i
-        r /= norm.pos_scale
-        out[:, : 3 * m] = r.reshape(n, 3 * m)
-        col = 3 * k
+        # position, velocity and acceleration side by side: one gather and one difference
+        # give every neighbour's relative vectors (p_j - p_i, v_j - v_i, a_j - a_i)
         if five_input:
             assert vel is not None and acc is not None
-            out[:, col : col + m] = _rel_norm(vel, idx) / norm.vel_scale
-            out[:, col + k : col + k + m] = _rel_norm(acc, idx) / norm.acc_scale
+            pva = np.concatenate((pos, np.asarray(vel, np.float32), np.asarray(acc, np.float32)), axis=1)
+        else:
+            pva = pos
+        r = pva[idx]  # (n, m, 3 or 9)
+        r -= pva[:, None, :]
+        out[:, : 3 * m] = (r[:, :, :3] / norm.pos_scale).reshape(n, 3 * m)
+        col = 3 * k
+        if five_input:
+            # |v_j - v_i| and |a_j - a_i| in one pass: (n, m, 2, 3) -> (n, m, 2)
+            va = r[:, :, 3:].reshape(n, m, 2, 3)
+            mag = np.sqrt(np.einsum("ijlk,ijlk->ijl", va, va))
+            out[:, col : col + m] = mag[:, :, 0] / norm.vel_scale
+            out[:, col + k : col + k + m] = mag[:, :, 1] / norm.acc_scale
             col += 2 * k
         out[:, col : col + m] = 1.0
-    own = (pos - np.asarray(norm.own_mean, dtype=np.float32)) / np.asarray(norm.own_scale, dtype=np.float32)
-    out[:, -3:] = own
+    mean, scale = _own_scaling(tuple(norm.own_mean), tuple(norm.own_scale))
+    own = out[:, -3:]
+    np.subtract(pos, mean, out=own)
+    own /= scale
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _own_scaling(mean: tuple[float, ...], scale: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The normaliser's own-position mean and scale as float32 arrays, made once per value."""
+    return np.asarray(mean, dtype=np.float32), np.asarray(scale, dtype=np.float32)
 
 
 def _rel_norm(v: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -140,12 +159,22 @@ class KinematicsTracker:
         rows, new = self.slots.rows(keys)
         self._fit()
         pos = np.asarray(pos, dtype=np.float32)
-        cont = (~new) & (self.last_frame[rows] == frame_no - 1)
-        vel = np.zeros((len(keys), 3), dtype=np.float32)
-        acc = np.zeros((len(keys), 3), dtype=np.float32)
-        vel[cont] = (pos[cont] - self.last_pos[rows[cont]]) / dt
+        cont = self.last_frame[rows] == frame_no - 1
+        if new.any():
+            cont &= ~new
+        # differences on every row, then zeros where there is no previous sample: the same
+        # per-element operations as on the continuing rows alone, without the masked gathers
+        # (most frames continue every track); a row's stale state is finite, so the product
+        # of a discarded row is harmless
+        vel = pos - self.last_pos[rows]
+        vel /= dt
         both = cont & self.has_vel[rows]
-        acc[both] = (vel[both] - self.last_vel[rows[both]]) / dt
+        acc = vel - self.last_vel[rows]
+        acc /= dt
+        if not both.all():
+            acc[~both] = 0.0
+            if not cont.all():
+                vel[~cont] = 0.0
         self.last_vel[rows] = vel
         self.has_vel[rows] = cont
         self.last_pos[rows] = pos
@@ -183,31 +212,36 @@ def body_frame(spine: np.ndarray, lwaist: np.ndarray, rwaist: np.ndarray) -> np.
 
     Used to build training data and as a fallback when the frame carries pelvis points but
     no transform. Returns None-equivalent NaN matrix if the triangle is degenerate.
+
+    Plain Python float arithmetic (IEEE float64, as numpy's): this runs once per live frame
+    on 3-vectors, where each numpy call costs more than the arithmetic. Sums of three
+    products are written left to right, as numpy's dot and matmul do them at length 3.
     """
-    mid = 0.5 * (lwaist + rwaist)
-    y = lwaist - rwaist
-    ny = np.linalg.norm(y)
-    fwd = mid - spine
-    if ny < 1e-6:
+    s0, s1, s2 = (float(v) for v in spine)
+    l0, l1, l2 = (float(v) for v in lwaist)
+    r0, r1, r2 = (float(v) for v in rwaist)
+    m0, m1, m2 = 0.5 * (l0 + r0), 0.5 * (l1 + r1), 0.5 * (l2 + r2)
+    y0, y1, y2 = l0 - r0, l1 - r1, l2 - r2
+    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    f0, f1, f2 = m0 - s0, m1 - s1, m2 - s2
+    if not ny >= 1e-6:  # also NaN
         return np.full((4, 4), np.nan)
-    y = y / ny
-    x = fwd - np.dot(fwd, y) * y
-    nx = np.linalg.norm(x)
-    if nx < 1e-6:
+    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+    fy = f0 * y0 + f1 * y1 + f2 * y2
+    x0, x1, x2 = f0 - fy * y0, f1 - fy * y1, f2 - fy * y2
+    nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if not nx >= 1e-6:
         return np.full((4, 4), np.nan)
-    x = x / nx
-    r = np.empty((3, 3))  # rows: body axes in world coordinates
-    r[0] = x
-    r[1] = y
-    # z = x cross y, written out: np.cross's argument handling costs more than the product
-    # on one 3-vector (same products and differences, so the same bits)
-    r[2, 0] = x[1] * y[2] - x[2] * y[1]
-    r[2, 1] = x[2] * y[0] - x[0] * y[2]
-    r[2, 2] = x[0] * y[1] - x[1] * y[0]
-    t = np.eye(4)
-    t[:3, :3] = r
-    t[:3, 3] = -r @ mid
-    return t
+    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0
+    return np.array(
+        [
+            [x0, x1, x2, -(x0 * m0 + x1 * m1 + x2 * m2)],
+            [y0, y1, y2, -(y0 * m0 + y1 * m1 + y2 * m2)],
+            [z0, z1, z2, -(z0 * m0 + z1 * m1 + z2 * m2)],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def body_frames(spine: np.ndarray, lwaist: np.ndarray, rwaist: np.ndarray) -> np.ndarray:

@@ -94,7 +94,6 @@ def rigid_check(
     vectorised screen of every labelled pair at once, so only segments with a violation run
     the per-pair loop (most frames have none)."""
     labels = labels.copy()
-    where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
     if table is None:
         table = violation_table(mean, sd, k_sd, floor_mm)
     check = range(len(segments))
@@ -104,16 +103,21 @@ def rigid_check(
         pt = np.full(len(mean), -1, dtype=np.int64)
         lab = np.flatnonzero(labels >= 0)
         pt[labels[lab]] = lab
-        both = (pt[pa] >= 0) & (pt[pb] >= 0)
-        diff = pos[pt[pa[both]]] - pos[pt[pb[both]]]
+        ia, ib = pt[pa], pt[pb]
+        both = np.flatnonzero((ia >= 0) & (ib >= 0))
+        diff = pos[ia[both]] - pos[ib[both]]
         d = np.sqrt(np.einsum("ij,ij->i", diff, diff)).astype(np.float64)
-        bad = np.abs(d - pmean[both]) > plim[both]
-        check = np.unique(pseg[both][bad]).tolist()
+        d -= pmean[both]
+        bad = np.abs(d, out=d) > plim[both]
+        if not bad.any():
+            return labels  # the common frame: every labelled pair within its limits
+        check = sorted(set(pseg[both[bad]].tolist()))
         # a label's consistent pairs over all groups: when groups overlap (a joint triangle
         # and a segment), the point of a conflict that the rest of the body agrees with keeps
         # its label; within disjoint segments this ties for every candidate (no change)
-        ok = ~bad
-        support = (np.bincount(pa[both][ok], minlength=len(pt)) + np.bincount(pb[both][ok], minlength=len(pt))).tolist()
+        okp = both[~bad]
+        support = (np.bincount(pa[okp], minlength=len(pt)) + np.bincount(pb[okp], minlength=len(pt))).tolist()
+    where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
     for si in check:
         members = segments[si]
         if len(members) < 2:
@@ -163,12 +167,16 @@ def procrustes_fill(
     labels = labels.copy()
     filled: list[tuple[int, int]] = []
     free = candidates & (labels < 0)
+    if not free.any():
+        return labels, filled  # no point to give a label to (the common frame)
     if table is None:
         table = violation_table(mean, sd, k_sd, floor_mm)
+    # label -> point, kept up to date as labels are filled (labels stay unique: a fill only
+    # gives a missing label to an unlabelled point)
+    where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
     for members in segments:
         if len(members) < 3:
             continue
-        where = {int(l): i for i, l in enumerate(labels.tolist()) if l >= 0}
         have = [m for m in members if m in where]
         missing = [m for m in members if m not in where]
         if len(have) < 2 or not missing:
@@ -194,4 +202,5 @@ def procrustes_fill(
                 labels[best] = m
                 free[best] = False
                 filled.append((best, m))
+                where[m] = best
     return labels, filled

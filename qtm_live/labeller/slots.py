@@ -15,13 +15,25 @@ class Slots:
         self.row: dict[int, int] = {}
         self.free: list[int] = list(range(capacity - 1, -1, -1))
         self.capacity = capacity
+        # the last call's keys and rows: a live stream mostly repeats the same tracks in the
+        # same order frame after frame, and then the rows are the same (until a release)
+        self._last_keys: list | None = None
+        self._last_rows = np.zeros(0, dtype=np.int64)
 
     def rows(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Row per key (new keys get a free row) and a mask of the keys that are new.
 
-        Known keys are looked up in one list comprehension (the common case: most tracks of
-        a frame were there the frame before); only new keys take the slower path."""
+        The same keys as the last call (no release since) give the same rows, none new.
+        Otherwise known keys are looked up in one list comprehension (the common case: most
+        tracks of a frame were there the frame before); only new keys take the slower path."""
         kl = keys.tolist()
+        if kl == self._last_keys:
+            return self._last_rows.copy(), np.zeros(len(kl), dtype=bool)
+        out, new = self._rows(kl)
+        self._last_keys, self._last_rows = kl, out.copy()
+        return out, new
+
+    def _rows(self, kl: list) -> tuple[np.ndarray, np.ndarray]:
         get = self.row.get
         found = [get(k, -1) for k in kl]
         out = np.array(found, dtype=np.int64)
@@ -46,6 +58,7 @@ class Slots:
         return np.fromiter((get(k, -1) for k in keys.tolist()), dtype=np.int64, count=len(keys))
 
     def release(self, keys) -> list[int]:
+        self._last_keys = None
         freed = []
         for k in keys:
             r = self.row.pop(k, None)

@@ -212,23 +212,24 @@ class LabelLstm(Stage):
         self._count += 1
         usable = frame.usable
         uidx = np.flatnonzero(usable)
-        keys_all = np.where(frame.track_ids >= 0, frame.track_ids, -(frame.ids + 2))
-        keys = keys_all[uidx]
+        tid = frame.track_ids[uidx]
+        keys = np.where(tid >= 0, tid, -(frame.ids[uidx] + 2))
+        upos = frame.positions[uidx]
         t, pinned_all = self._align(frame, uidx)
         stride = self._stride()
-        ev_rows = None
         if t is not None and (self._count - 1) % stride == 0:
             # step the LSTM on the training-rate grid (every other frame at 200 Hz): the
             # network's dynamics and the velocity features are those of 100 Hz
             self._steps += 1
-            pos = apply_transform(t, frame.positions[uidx])
+            pos = apply_transform(t, upos)
             # kinematics in the world frame: relative speed magnitudes do not depend on the
             # frame, and this way the body frame's jitter does not enter them
-            vel, acc = self._kin.update(keys, frame.positions[uidx], self._steps, stride / self.context.rate)
+            vel, acc = self._kin.update(keys, upos, self._steps, stride / self.context.rate)
             feats = frame_features(pos, vel, acc, cfg.k, self._ckpt.normaliser, cfg.five_input)
             prob = self._lstm.step(keys, feats)
-            ev_rows = self._evidence.add(keys, prob)
-        mlp, w = self._evidence.mean_logp(keys, ev_rows)
+            mlp, w = self._evidence.add_mean(keys, prob)
+        else:
+            mlp, w = self._evidence.mean_logp(keys)
         rows, new = self._slots.rows(keys)
         if self._slots.capacity > len(self._label):
             grow = self._slots.capacity - len(self._label)
