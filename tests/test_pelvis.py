@@ -277,3 +277,28 @@ def test_heading_of_a_swimmer_on_the_side_uses_the_forward_axis():
     assert np.degrees(heading_angle(p[S], p[L], p[R], REF)) == pytest.approx(
         np.degrees(np.arctan2(forward[1], forward[0])), abs=1e-6
     )
+
+
+# -- hot-path helpers: the same numbers as the numpy functions they stand in for -------------
+def test_masked_reductions_equal_nanmean_and_nanstd_bitwise():
+    from qtm_live.pelvis.reductions import masked_mean0, masked_std0
+
+    rng = np.random.default_rng(3)
+    for shape in ((20, 7), (20, 5, 3), (3, 1), (1, 4)):
+        vals = rng.normal(500.0, 80.0, shape)
+        seen = rng.random(shape) < 0.7
+        seen[:, 0] = False  # a column never seen: NaN like numpy's
+        with_nan = np.where(seen, vals, np.nan)
+        with np.errstate(invalid="ignore"), pytest.warns(RuntimeWarning):
+            want_mean, want_sd = np.nanmean(with_nan, axis=0), np.nanstd(with_nan, axis=0)
+        assert np.array_equal(masked_mean0(vals, seen), want_mean, equal_nan=True)
+        assert np.array_equal(masked_std0(vals, seen), want_sd, equal_nan=True)
+
+
+def test_rotvec_is_the_rotation_of_the_matrix():
+    from qtm_live.pelvis.motion import _rotmat, _rotvec
+
+    for rv in ([0.01, -0.02, 0.03], [0.0, 0.0, 0.0], [0.5, 0.1, -0.2]):
+        assert np.allclose(_rotvec(_rotmat(np.array(rv))), rv, atol=1e-9)
+    assert np.array_equal(_rotvec(_rotmat(np.array([np.pi, 0.0, 0.0]))), np.zeros(3))
+    assert np.isnan(_rotvec(np.full((3, 3), np.nan))).all()

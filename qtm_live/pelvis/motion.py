@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from qtm_live.pelvis.reference import cross3, triangle_axes
+from qtm_live.pelvis.reductions import masked_std0
+from qtm_live.pelvis.reference import cross3, one_triangle_axes
 from qtm_live.pelvis.window import PointWindow
 
 
@@ -28,8 +29,12 @@ class PelvisMotion:
         self.t = -1
         self._pel_slots: list[int] = []
         self.spin = np.zeros(3)
-        self.anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # The anchor is stored on every frame with all three measured but read only when a
+        # marker hides: kept as what it is made from (`_anchor_raw`) and made on first read.
+        self._anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._anchor_raw: tuple | None = None
         self._rigid_keys: np.ndarray | None = None
+        self._rigid_list: list[int] = []
         self._rigid_w = np.zeros(0)
         self._anchor_w = np.zeros(0)
         self._anchor_t = -(10**9)
@@ -55,7 +60,7 @@ class PelvisMotion:
     def _learn_spin(self, full: np.ndarray) -> None:
         """Angular velocity (rotation vector per frame, smoothed) from consecutive frames with
         all three pelvis markers measured: the prior for the rotation nobody can see."""
-        axes = triangle_axes(full[0], full[1], full[2])
+        axes = one_triangle_axes(full[0], full[1], full[2])
         if self._prev_axes is not None and self._prev_axes_t == self.t - 1:
             rv = _rotvec(axes @ self._prev_axes.T)
             self.spin = 0.7 * self.spin + 0.3 * rv
@@ -82,31 +87,57 @@ class PelvisMotion:
                 hist = w.ordered(np.concatenate([np.array(pel), sl])).astype(
                     np.float64
                 )  # (F, 3 + m, 3)
-                d = np.linalg.norm(
-                    hist[:, 3:, None, :] - hist[:, None, :3, :], axis=-1
-                )  # (F, m, 3)
+                diff = hist[:, 3:, None, :] - hist[:, None, :3, :]
+                d = np.sqrt(np.sum(diff * diff, axis=-1))  # (F, m, 3), = np.linalg.norm
                 seen = np.isfinite(d).all(axis=2)
-                cnt = seen.sum(axis=0)
-                with np.errstate(invalid="ignore"):
-                    sd = np.nanstd(np.where(seen[..., None], d, np.nan), axis=0).max(axis=1)
+                cnt = np.count_nonzero(seen, axis=0)
+                # np.nanstd of d where seen, the same operations without its per-call cost.
+                sd = masked_std0(d, np.broadcast_to(seen[..., None], d.shape)).max(axis=1)
                 rigid = (cnt >= self.cfg.min_common_frames) & (
                     sd < self.cfg.anchor_rigid_sd_mm * self.scale
                 )
                 # Too few rigid ones (a turn bends every joint): all of them, the fit's residual
                 # test then keeps those that moved together.
-                pick = rigid if rigid.sum() >= 3 else np.ones(len(sl), bool)
+                pick = rigid if np.count_nonzero(rigid) >= 3 else np.ones(len(sl), bool)
                 keys = w.slot_key[sl[pick]].copy()
                 sds = np.nan_to_num(sd[pick], nan=50.0)
             self._rigid_keys = keys
+            self._rigid_list = keys.tolist()
             # The steadier a point was, the more it says about the pelvis (weights ~ 1 / sd^2).
             self._rigid_w = 1.0 / (sds + 2.0 * self.scale) ** 2
-        keys = self._rigid_keys
-        slots = np.array([w.slot_of.get(int(k), -1) for k in keys], np.int64)
+        get = w.slot_of.get
+        slots = [get(k, -1) for k in self._rigid_list]
+        # What the anchor is made of, taken now (the window row is overwritten later).
+        self._anchor_raw = (
+            full.copy(),
+            self._rigid_keys,
+            self._rigid_w,
+            slots,
+            now[slots] if slots else None,
+        )
+        self._anchor = None
+
+    @property
+    def anchor(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(pelvis triangle, keys, positions) at the last anchor frame, of the rigid points
+        seen then (their weights in `_anchor_w`, made with it)."""
+        if self._anchor is None and self._anchor_raw is not None:
+            self._make_anchor()
+        return self._anchor
+
+    def _make_anchor(self) -> None:
+        full, keys, weights, slot_list, raw = self._anchor_raw  # type: ignore[misc]
+        slots = np.array(slot_list, np.int64)
         ok = slots >= 0
-        pos = now[np.maximum(slots, 0)].astype(np.float64) if len(slots) else np.zeros((0, 3))
-        ok &= np.isfinite(pos[:, 0]) if len(slots) else ok
-        self.anchor = (full.copy(), keys[ok], pos[ok])
-        self._anchor_w = self._rigid_w[ok]
+        if len(slots):
+            # A key without a slot read the last slot's row above: left out here by `ok`.
+            pos = raw.astype(np.float64)
+            ok &= np.isfinite(pos[:, 0])
+        else:
+            pos = np.zeros((0, 3))
+        self._anchor = (full, keys[ok], pos[ok])
+        self._anchor_w = weights[ok]
+        self._anchor_raw = None
 
     def _anchor_pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Anchor positions, current positions and weights of the anchor's points seen now."""
@@ -115,7 +146,8 @@ class PelvisMotion:
         _, keys, before = self.anchor
         w = self.window
         now = w.pos[w.row]
-        slots = np.array([w.slot_of.get(int(k), -1) for k in keys], np.int64)
+        get = w.slot_of.get
+        slots = np.array([get(k, -1) for k in keys.tolist()], np.int64)
         ok = slots >= 0
         if ok.any():
             cur = now[np.maximum(slots, 0)].astype(np.float64)
@@ -240,14 +272,22 @@ class PelvisMotion:
 
 
 def _rotvec(r: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix (small angles in practice)."""
-    angle = float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))
-    v = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    """Rotation vector of a rotation matrix (small angles in practice).
+
+    Scalar arithmetic on the nine entries (numpy's per-call cost is most of the time on a 3x3),
+    in the order np.trace / np.clip would use; np.arccos and np.sin are kept (numpy's SIMD
+    arccos is not libm's to the last bit)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
+    c = (r00 + r11 + r22 - 1.0) / 2.0
+    c = -1.0 if c < -1.0 else min(c, 1.0)  # a NaN stays NaN (first argument), as with np.clip
+    angle = float(np.arccos(c))
+    v0, v1, v2 = r21 - r12, r02 - r20, r10 - r01
     if angle < 1e-9:
-        return 0.5 * v
+        return np.array([0.5 * v0, 0.5 * v1, 0.5 * v2])
     if angle > np.pi - 1e-3:  # a half turn between frames is no motion a body makes
         return np.zeros(3)
-    return v * (angle / (2.0 * np.sin(angle)))
+    k = float(angle / (2.0 * np.sin(angle)))
+    return np.array([v0 * k, v1 * k, v2 * k])
 
 
 def _rotmat(rv: np.ndarray) -> np.ndarray:

@@ -36,8 +36,11 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
     """(..., 3, 3) orthonormal axes (columns) of pelvis triangle(s): y from right to left waist,
     x from the spine towards the waist midpoint (made perpendicular to y), z = x cross y."""
-    if all(isinstance(v, np.ndarray) and v.shape == (3,) and v.dtype == np.float64 for v in (s, left, right)):
-        return _one_triangle_axes(s, left, right)
+    if all(
+        isinstance(v, np.ndarray) and v.shape == (3,) and v.dtype == np.float64
+        for v in (s, left, right)
+    ):
+        return one_triangle_axes(s, left, right)
     y = left - right
     y = y / np.sqrt(np.sum(y * y, axis=-1, keepdims=True))
     f = 0.5 * (left + right) - s
@@ -47,13 +50,13 @@ def triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndar
     return np.stack([x, y, z], axis=-1)
 
 
-def _one_triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """`triangle_axes` of one triangle in plain floats: the tracker asks for it several times a
-    frame, and on 3-vectors numpy's per-call cost is most of the time. Same operations in the
-    same order as the array version, so the same numbers."""
-    sx, sy, sz = (float(v) for v in s)
-    lx, ly, lz = (float(v) for v in left)
-    rx, ry, rz = (float(v) for v in right)
+def one_triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """`triangle_axes` of one triangle given as three float64 3-vectors, in plain floats: the
+    tracker asks for it several times a frame, and on 3-vectors numpy's per-call cost is most
+    of the time. Same operations in the same order as the array version, so the same numbers."""
+    sx, sy, sz = s.tolist()
+    lx, ly, lz = left.tolist()
+    rx, ry, rz = right.tolist()
     yx, yy, yz = lx - rx, ly - ry, lz - rz
     n = math.sqrt(yx * yx + yy * yy + yz * yz)
     yx, yy, yz = yx / n, yy / n, yz / n

@@ -23,6 +23,7 @@ measured for longer; the positions stay as last carried, for the labeller).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -38,6 +39,14 @@ from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.window import PointWindow
 
 SPINE, LEFT, RIGHT = 0, 1, 2
+# Index of the side between pelvis markers i < j in `lengths`: (0, 1), (0, 2), (1, 2).
+_SIDE = {(0, 1): 0, (0, 2): 1, (1, 2): 2, (1, 0): 0, (2, 0): 1, (2, 1): 2}
+
+
+def _norm(v: np.ndarray) -> float:
+    """np.linalg.norm of a 1-D vector, bit for bit (it is sqrt of the same BLAS dot product),
+    without its argument handling: called a dozen times a frame on 3-vectors."""
+    return math.sqrt(v.dot(v))
 
 
 @dataclass(frozen=True)
@@ -121,36 +130,40 @@ class PelvisTracker:
         self.centres: deque[np.ndarray] = deque(maxlen=11)
         self.motion = PelvisMotion(self.window, self.ref.scale, self.cfg)
         self.t = -1
+        # Per-frame constants, made once (the same expressions the checks used inline).
+        self._dt_s = 1.0 / self.cfg.rate
+        r = self.ref
+        self._ref_lengths = (r.d_spine_left, r.d_spine_right, r.d_waists)
 
     # -- helpers --------------------------------------------------------------------------
     def _dt(self) -> float:
-        return 1.0 / self.cfg.rate
+        return self._dt_s
 
     def _len_check(self, i: int, j: int, d: float, strict: bool) -> bool:
         """Whether d is a plausible length between pelvis markers i and j: against the tracked
         triangle's own lengths once learned (a rigid body: within 2.5 SD tolerances), else
         against the reference (within the side tolerance, twice that when not strict)."""
-        k = {(0, 1): 0, (0, 2): 1, (1, 2): 2}[(min(i, j), max(i, j))]
+        k = _SIDE[(i, j)]
         if self.lengths is not None:
             return abs(d - self.lengths[k]) < 2.5 * self.tol.sd_distance_mm
-        return abs(d - self._ref_len(i, j)) < (1.0 if strict else 2.0) * self.tol.side_mm
+        return (
+            abs(d - self._ref_lengths[k] * self.size) < (1.0 if strict else 2.0) * self.tol.side_mm
+        )
 
     def _pelvis_slots(self) -> list[int]:
-        return [
-            self.window.slot_of[int(k)]
-            for k in self.keys
-            if k >= 0 and int(k) in self.window.slot_of
-        ]
+        slot_of = self.window.slot_of
+        return [slot_of[k] for k in self.keys.tolist() if k >= 0 and k in slot_of]
 
     def _learn_lengths(self, full: np.ndarray) -> None:
-        d = np.array(
-            [
-                np.linalg.norm(full[0] - full[1]),
-                np.linalg.norm(full[0] - full[2]),
-                np.linalg.norm(full[1] - full[2]),
-            ]
-        )
-        self.lengths = d if self.lengths is None else 0.9 * self.lengths + 0.1 * d
+        a, b, c = full
+        d = (_norm(a - b), _norm(a - c), _norm(b - c))
+        if self.lengths is None:
+            self.lengths = np.array(d)
+        else:  # the running mean in floats: the same arithmetic as on the arrays
+            l0, l1, l2 = self.lengths.tolist()
+            self.lengths = np.array(
+                [0.9 * l0 + 0.1 * d[0], 0.9 * l1 + 0.1 * d[1], 0.9 * l2 + 0.1 * d[2]]
+            )
 
     def _ref_len(self, i: int, j: int) -> float:
         r = self.ref
@@ -167,7 +180,7 @@ class PelvisTracker:
             self.banned = {k: u for k, u in self.banned.items() if u >= self.t}
         slots = self.window.push(keys, pos)
         pos64 = pos.astype(np.float64)
-        index_of = {int(k): i for i, k in enumerate(keys.tolist())}
+        index_of = {k: i for i, k in enumerate(keys.tolist())}
         points = [-1, -1, -1]
         if self.has_identity:
             points = self._follow(index_of, pos64)
@@ -177,22 +190,25 @@ class PelvisTracker:
             measured = sum(p >= 0 for p in points)
         if measured == 3 and self.has_identity and self.t % self.cfg.side_every == 0:
             self._check_body(pos64, points, labels, label_index)
-            points = [-1 if k < 0 else index_of.get(int(k), -1) for k in self.keys]
+            points = [-1 if k < 0 else index_of.get(k, -1) for k in self.keys.tolist()]
             measured = sum(p >= 0 for p in points)
         if self.est is not None:
-            self.centres.append(self.est.mean(axis=0))
+            e = self.est  # est.mean(axis=0): numpy sums the three rows in order
+            self.centres.append((e[0] + e[1] + e[2]) / 3.0)
         return self._result(points, measured)
 
     def _follow(self, index_of: dict[int, int], pos: np.ndarray) -> list[int]:
-        points = [index_of.get(int(k), -1) if k >= 0 else -1 for k in self.keys]
+        points = [index_of.get(k, -1) if k >= 0 else -1 for k in self.keys.tolist()]
         meas: list[np.ndarray | None] = [pos[p] if p >= 0 else None for p in points]
         # A point that moved faster than a body can, or breaks the triangle, is not ours.
+        seen_t = self.seen_t.tolist()
+        est = self.est
         for i in range(3):
             if meas[i] is None:
                 continue
-            gap = self.t - self.seen_t[i]
-            limit = self.cfg.max_speed_mm_s * self._dt() * max(gap, 1) + 40.0 * self.ref.scale
-            if np.linalg.norm(meas[i] - self.est[i]) > limit:
+            gap = self.t - seen_t[i]
+            limit = self.cfg.max_speed_mm_s * self._dt_s * max(gap, 1) + 40.0 * self.ref.scale
+            if _norm(meas[i] - est[i]) > limit:
                 meas[i], points[i] = None, -1
                 self._drop(i)
         vis = [i for i in range(3) if meas[i] is not None]
@@ -202,23 +218,18 @@ class PelvisTracker:
                     a < b
                     and meas[a] is not None
                     and meas[b] is not None
-                    and not self._len_check(
-                        a, b, float(np.linalg.norm(meas[a] - meas[b])), strict=False
-                    )
+                    and not self._len_check(a, b, _norm(meas[a] - meas[b]), strict=False)
                 ):
                     # Drop the one farther from where it was expected (a point on probation first).
-                    da, db = (
-                        np.linalg.norm(meas[a] - self.est[a]),
-                        np.linalg.norm(meas[b] - self.est[b]),
-                    )
+                    da, db = _norm(meas[a] - est[a]), _norm(meas[b] - est[b])
                     worse = a if (self.probation[a], da) > (self.probation[b], db) else b
                     meas[worse], points[worse] = None, -1
                     self._drop(worse)
         # Points on probation shape the estimate (a ghost is at most a couple of cm off) but are
         # neither reported nor labelled until they have kept the triangle's lengths long enough.
         pending = [-1, -1, -1]
-        for i in range(3):
-            if self.probation[i] and points[i] >= 0:
+        for i in np.flatnonzero(self.probation).tolist():
+            if points[i] >= 0:
                 self.probation[i] += 1
                 if self.probation[i] > self.cfg.probation_frames:
                     self.probation[i] = 0
