@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from qtm_live.pelvis.reductions import masked_std0
+from qtm_live.pelvis.reductions import dist3, masked_std0
 from qtm_live.pelvis.reference import cross3, one_triangle_axes
 from qtm_live.pelvis.window import PointWindow
 
@@ -75,8 +75,9 @@ class PelvisMotion:
         w = self.window
         now = w.pos[w.row]
         if self.t % 5 == 0 or self._rigid_keys is None:
+            f0, f1, f2 = full
             near = np.isfinite(now[:, 0]) & (
-                np.linalg.norm(now - full.mean(axis=0), axis=1) < 450.0 * self.scale
+                dist3(now, (f0 + f1 + f2) / 3.0) < 450.0 * self.scale  # full.mean(axis=0)
             )
             pel = self._pelvis_slots()
             near[pel] = False
@@ -87,12 +88,13 @@ class PelvisMotion:
                 hist = w.ordered(np.concatenate([np.array(pel), sl])).astype(
                     np.float64
                 )  # (F, 3 + m, 3)
-                diff = hist[:, 3:, None, :] - hist[:, None, :3, :]
-                d = np.sqrt(np.sum(diff * diff, axis=-1))  # (F, m, 3), = np.linalg.norm
-                seen = np.isfinite(d).all(axis=2)
+                d = dist3(hist[:, 3:, None, :], hist[:, None, :3, :])  # (F, m, 3)
+                fin = np.isfinite(d)
+                seen = fin[..., 0] & fin[..., 1] & fin[..., 2]
                 cnt = np.count_nonzero(seen, axis=0)
                 # np.nanstd of d where seen, the same operations without its per-call cost.
-                sd = masked_std0(d, np.broadcast_to(seen[..., None], d.shape)).max(axis=1)
+                sd3 = masked_std0(d, np.broadcast_to(seen[..., None], d.shape))
+                sd = np.maximum(np.maximum(sd3[:, 0], sd3[:, 1]), sd3[:, 2])  # .max(axis=1)
                 rigid = (cnt >= self.cfg.min_common_frames) & (
                     sd < self.cfg.anchor_rigid_sd_mm * self.scale
                 )
@@ -100,7 +102,8 @@ class PelvisMotion:
                 # test then keeps those that moved together.
                 pick = rigid if np.count_nonzero(rigid) >= 3 else np.ones(len(sl), bool)
                 keys = w.slot_key[sl[pick]].copy()
-                sds = np.nan_to_num(sd[pick], nan=50.0)
+                sds = sd[pick]
+                sds = np.where(np.isnan(sds), 50.0, sds)  # nan_to_num: sd is never infinite
             self._rigid_keys = keys
             self._rigid_list = keys.tolist()
             # The steadier a point was, the more it says about the pelvis (weights ~ 1 / sd^2).

@@ -29,3 +29,30 @@ def masked_std0(values: np.ndarray, seen: np.ndarray) -> np.ndarray:
         avg = np.sum(arr, axis=0) / cnt
         dev = np.where(seen, arr - avg, 0.0)
         return np.sqrt(np.sum(dev * dev, axis=0) / cnt)
+
+
+# Sums over a last axis of 3 (x, y, z): numpy adds the three in order, (x + y) + z, whatever the
+# strides, so writing the sum out over the coordinate planes gives the same numbers. It is much
+# cheaper: a reduction over an axis of 3 runs its inner loop once per output element.
+def dot3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """np.sum(u * v, axis=-1) for (..., 3) arrays."""
+    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
+
+
+def norm3(v: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(v, axis=-1) for a (..., 3) array."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def dist3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(a - b, axis=-1) for broadcastable (..., 3) arrays, without making a - b."""
+    dx = a[..., 0] - b[..., 0]
+    dy = a[..., 1] - b[..., 1]
+    dz = a[..., 2] - b[..., 2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def mean_last(x: np.ndarray) -> np.ndarray:
+    """x.mean(axis=-1): np.mean is add.reduce divided by the count, without its wrapper."""
+    return np.add.reduce(x, axis=-1) / x.shape[-1]

@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from qtm_live.pelvis.reductions import mean_last
 from qtm_live.pelvis.reference import PelvisReference, triangle_axes
 
 
@@ -68,6 +69,23 @@ class _TemplateCache:
         self.keep_idx = np.flatnonzero(self.keep)
         self.k = len(ref.template)
         self.zeros = np.zeros(3)
+        self.size: float | None = None
+        self.real: np.ndarray | None = None
+        self.decoy: np.ndarray | None = None
+
+    def templates(self, size: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """Template rows scaled to the subject (minus the hypothesis' offset): the real one and
+        the decoy's; made again only when the size changes (never, with a calibration)."""
+        if size != self.size:
+            ref = self.ref
+            self.real = ref.template * size - self.zeros
+            self.decoy = (
+                None
+                if ref.decoy_tilt is None
+                else ref.template[self.keep] * size - ref.decoy_offset * size
+            )
+            self.size = size
+        return self.real, self.decoy  # type: ignore[return-value]
 
 
 _CACHE: dict[int, _TemplateCache] = {}
@@ -83,10 +101,16 @@ def _cache(ref: PelvisReference) -> _TemplateCache:
 
 
 def _nearest(points: np.ndarray, pred: np.ndarray, cap_mm: float) -> np.ndarray:
-    """(h, k) distance from each predicted template marker to the nearest point, capped."""
-    diff = pred[:, :, None, :] - points[None, None, :, :]
-    d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))
-    return np.minimum(d, cap_mm)
+    """(h, k) distance from each predicted template marker to the nearest point, capped.
+
+    Squared distances summed per coordinate (x, then y, then z: the order numpy's sum over a
+    last axis of 3 uses, so the same numbers) rather than as a reduction over that axis, whose
+    inner loop of 3 costs per element (h * k * n of them) more than the arithmetic."""
+    sq = None
+    for c in range(3):
+        d = pred[:, :, None, c] - points[None, None, :, c]
+        sq = d * d if sq is None else sq + d * d
+    return np.minimum(np.sqrt(np.min(sq, axis=2)), cap_mm)
 
 
 def body_fit_scores(
@@ -124,25 +148,23 @@ def body_fit_scores(
     if not c.k and not with_decoy:
         return 0.0, cap_mm, -np.inf
     # Predicted template markers under each hypothesis (h, k, 3): real, then the decoy's.
-    pred = centre + np.einsum("kj,hij->hki", ref.template * size - c.zeros, raw @ ref.tilt.T)
+    real_t, decoy_t = c.templates(size)
+    pred = centre + np.einsum("kj,hij->hki", real_t, raw @ ref.tilt.T)
     if with_decoy:
-        tmpl = ref.template[c.keep] * size
-        pred_decoy = centre + np.einsum(
-            "kj,hij->hki", tmpl - ref.decoy_offset * size, raw @ ref.decoy_tilt.T
-        )
+        pred_decoy = centre + np.einsum("kj,hij->hki", decoy_t, raw @ ref.decoy_tilt.T)
         d = _nearest(points, np.concatenate([pred, pred_decoy], axis=1), cap_mm)
         real_d, decoy_d = d[:, : c.k], d[:, c.k :]
     else:
         real_d = _nearest(points, pred, cap_mm)
     if c.k:
-        sc = real_d.mean(axis=1)
+        sc = mean_last(real_d)
         evidence, best = float(sc[1] - sc[0]), float(sc.min())
     else:
         evidence, best = 0.0, cap_mm
     if not with_decoy:
         return evidence, best, -np.inf
-    real = real_d[:, c.keep_idx].mean(axis=1).min()
-    return evidence, best, float(real - decoy_d.mean(axis=1).min())
+    real = mean_last(real_d[:, c.keep_idx]).min()
+    return evidence, best, float(real - mean_last(decoy_d).min())
 
 
 def labelled_evidence(

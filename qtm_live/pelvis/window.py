@@ -31,6 +31,8 @@ class PointWindow:
         self.counts = np.zeros(self.length, dtype=np.int32)  # usable points per row
         self.slot_of: dict[int, int] = {}
         self.t = -1
+        self._rows_t = -2
+        self._rows = np.zeros(0, np.int64)
 
     @property
     def row(self) -> int:
@@ -92,8 +94,18 @@ class PointWindow:
         self.last_seen[s] = self.t
         return s
 
+    def rows(self) -> np.ndarray:
+        """Window rows of the filled frames, oldest first (made once per frame: several
+        readers ask for it)."""
+        if self._rows_t != self.t:
+            n = self.filled
+            self._rows = (self.t - np.arange(n - 1, -1, -1)) % self.length
+            self._rows_t = self.t
+        return self._rows
+
     def ordered(self, slots: np.ndarray) -> np.ndarray:
         """(filled, len(slots), 3) positions of the given slots, oldest row first."""
-        n = self.filled
-        rows = (self.t - np.arange(n - 1, -1, -1)) % self.length
-        return self.pos[np.ix_(rows, slots)] if len(slots) else np.zeros((n, 0, 3), np.float32)
+        if not len(slots):
+            return np.zeros((self.filled, 0, 3), np.float32)
+        # Two takes: the same elements as pos[np.ix_(rows, slots)], at a fraction of its cost.
+        return self.pos.take(slots, axis=1).take(self.rows(), axis=0)
