@@ -335,11 +335,11 @@ class Stitch(Stage):
             targets = [t for t in store.lost.values()
                        if self.initiator.joinable(t) and t.loss.frame < n and not t.loss.crowded] if candidates.size else []
             if targets:
-                # Coarse reach: no prediction for losses no birth could physically be.
+                # Coarse reach: no prediction for losses no joinable birth could physically be.
                 last = np.stack([t.loss.position for t in targets])
                 dt = n - np.fromiter((t.loss.frame for t in targets), np.int64, len(targets))
                 reach = self.params.max_speed_mm_s * dt / self.context.rate + 200.0  # type: ignore[attr-defined]
-                d2 = ((pos[births, None, :] - last[None, :, :]) ** 2).sum(-1)
+                d2 = ((pos[candidates, None, :] - last[None, :, :]) ** 2).sum(-1)
                 near = (d2 <= reach[None, :] ** 2).any(0)
                 targets = [t for t, k in zip(targets, near.tolist()) if k]
             bi = li = np.zeros(0, np.int64)
