@@ -14,6 +14,8 @@ pelvis stage's SPINE / LWAIST / RWAIST) get a gain no evidence can beat.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -43,24 +45,33 @@ def assign_labels(
     conf = np.zeros(n, dtype=np.float32)
     if n == 0:
         return labels, conf
-    w = np.minimum(weight, weight_cap)[:, None]
-    floor = np.maximum(mean_logp[:, -1], np.log(min_prob))[:, None]
-    gain = w * (mean_logp[:, :n_mk] - floor)
-    cur = (current >= 0) & (current < n_mk)
-    rows = np.flatnonzero(cur)
-    gain[rows, current[rows]] += w[rows, 0] * np.log(hysteresis)
-    pin = (pinned >= 0) & (pinned < n_mk)
-    prow = np.flatnonzero(pin)
+    w = np.minimum(weight, weight_cap)
+    floor = np.maximum(mean_logp[:, n_mk], _log(min_prob))
+    gain = mean_logp[:, :n_mk] - floor[:, None]
+    gain *= w[:, None]
+    rows = ((current >= 0) & (current < n_mk)).nonzero()[0]
+    if len(rows):
+        cr = current[rows]
+        gain[rows, cr] += w[rows] * _log(hysteresis)
+    prow = ((pinned >= 0) & (pinned < n_mk)).nonzero()[0]
     if len(prow):
         # a pinned label belongs to its track only
-        gain[:, pinned[prow]] = 0.0
+        pl = pinned[prow]
+        gain[:, pl] = 0.0
         gain[prow, :] = 0.0
-        gain[prow, pinned[prow]] = _PIN_GAIN
-    g = np.maximum(gain, 0.0)
+        gain[prow, pl] = _PIN_GAIN
+    g = np.maximum(gain, 0.0, out=gain)
     r, col = linear_sum_assignment(g, maximize=True)
-    keep = g[r, col] > 0
+    keep = (g[r, col] > 0).nonzero()[0]
     r, col = r[keep], col[keep]
     labels[r] = col
-    conf[r] = np.exp(mean_logp[r, col]).astype(np.float32)
-    conf[prow] = np.maximum(conf[prow], 0.99)
+    conf[r] = np.exp(mean_logp[r, col])
+    if len(prow):
+        conf[prow] = np.maximum(conf[prow], 0.99)
     return labels, conf
+
+
+@functools.lru_cache(maxsize=16)
+def _log(x: float) -> float:
+    """np.log of a parameter, computed once per value (the same bits as inline)."""
+    return float(np.log(x))

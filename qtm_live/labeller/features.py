@@ -76,23 +76,23 @@ def frame_features(
     if n == 0:
         return out
     pos = np.asarray(pos, dtype=np.float32)
-    # squared distances coordinate by coordinate on (n, n) planes: numpy's broadcasting over
-    # a trailing axis of length 3 is slow, and only the k nearest pairs need the vectors
-    pt = np.ascontiguousarray(pos.T)
-    d2 = np.zeros((n, n), dtype=np.float32)
-    for c in range(3):
-        dc = pt[c][None, :] - pt[c][:, None]
-        dc *= dc
-        d2 += dc
-    np.fill_diagonal(d2, np.inf)
+    # squared distances on three (n, n) coordinate planes at once: numpy's broadcasting over
+    # a trailing axis of length 3 is slow, and only the k nearest pairs need the vectors;
+    # summed x + y then + z, in that order (the neighbour order depends on these bits)
+    pt = pos.T[:, :, None]  # (3, n, 1)
+    dc = pt.transpose(0, 2, 1) - pt  # (3, n, n): dc[c, i, j] = p_j[c] - p_i[c]
+    dc *= dc
+    d2 = dc[0] + dc[1]
+    d2 += dc[2]
+    d2.flat[:: n + 1] = np.inf  # a point is not its own neighbour
     m = min(k, n - 1)
     if m > 0:
         if m < n - 1:
-            idx = np.argpartition(d2, m - 1, axis=1)[:, :m]
-            order = np.argsort(np.take_along_axis(d2, idx, axis=1), axis=1)
+            idx = d2.argpartition(m - 1, axis=1)[:, :m]
+            order = np.take_along_axis(d2, idx, axis=1).argsort(axis=1)
             idx = np.take_along_axis(idx, order, axis=1)
         else:
-            idx = np.argsort(d2, axis=1)[:, :m]
+            idx = d2.argsort(axis=1)[:, :m]
         # position, velocity and acceleration side by side: one gather and one difference
         # give every neighbour's relative vectors (p_j - p_i, v_j - v_i, a_j - a_i)
         if five_input:
@@ -100,16 +100,19 @@ def frame_features(
             pva = np.concatenate((pos, np.asarray(vel, np.float32), np.asarray(acc, np.float32)), axis=1)
         else:
             pva = pos
-        r = pva[idx]  # (n, m, 3 or 9)
+        r = pva.take(idx, axis=0)  # (n, m, 3 or 9)
         r -= pva[:, None, :]
-        out[:, : 3 * m] = (r[:, :, :3] / norm.pos_scale).reshape(n, 3 * m)
+        # written straight into the output's columns (a view: splitting the last axis of a
+        # column slice needs no copy)
+        np.divide(r[:, :, :3], norm.pos_scale, out=out[:, : 3 * m].reshape(n, m, 3))
         col = 3 * k
         if five_input:
             # |v_j - v_i| and |a_j - a_i| in one pass: (n, m, 2, 3) -> (n, m, 2)
             va = r[:, :, 3:].reshape(n, m, 2, 3)
-            mag = np.sqrt(np.einsum("ijlk,ijlk->ijl", va, va))
-            out[:, col : col + m] = mag[:, :, 0] / norm.vel_scale
-            out[:, col + k : col + k + m] = mag[:, :, 1] / norm.acc_scale
+            mag = np.einsum("ijlk,ijlk->ijl", va, va)
+            np.sqrt(mag, out=mag)
+            np.divide(mag[:, :, 0], norm.vel_scale, out=out[:, col : col + m])
+            np.divide(mag[:, :, 1], norm.acc_scale, out=out[:, col + k : col + k + m])
             col += 2 * k
         out[:, col : col + m] = 1.0
     mean, scale = _own_scaling(tuple(norm.own_mean), tuple(norm.own_scale))
