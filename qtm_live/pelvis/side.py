@@ -122,6 +122,19 @@ def body_fit_scores(
     cap_mm: float,
     size: float = 1.0,
 ) -> tuple[float, float, float]:
+    """(evidence, best score, decoy margin) of `body_fit`, without the axes."""
+    return body_fit(points, s, w1, w2, ref, cap_mm, size)[:3]
+
+
+def body_fit(
+    points: np.ndarray,
+    s: np.ndarray,
+    w1: np.ndarray,
+    w2: np.ndarray,
+    ref: PelvisReference,
+    cap_mm: float,
+    size: float = 1.0,
+) -> tuple[float, float, float, np.ndarray | None]:
     """How well (spine, waist 1, waist 2) explains the other points: (evidence, best score,
     decoy margin), computed together because the tracker asks for all three and they share the
     hypotheses' axes.
@@ -133,23 +146,28 @@ def body_fit_scores(
       SPINE (the STOM / waist triangle is the one near-copy of the pelvis on the body);
       positive: decoy. The STOM template marker is left out of both of its scores.
     `points` are the other usable points of the frame (pelvis excluded); `size` scales the
-    template to the subject.
+    template to the subject. Also returns the (2, 3, 3) body axes of the hypotheses W1-left and
+    W1-right it made (`body_axes` of each, bit for bit; None when there are no other points),
+    which `travel_from_axes` reuses.
 
     Per frame this runs every other frame of a tracked pelvis, so it is written for few numpy
     calls: the real hypotheses' predicted markers are made once (the decoy test's real score
     is the same distances without STOM), and the real and decoy predictions share one nearest
     point search."""
     if len(points) == 0:
-        return 0.0, cap_mm, -np.inf
+        return 0.0, cap_mm, -np.inf, None
     c = _cache(ref)
     centre = (s + w1 + w2) / 3.0
     raw = _hypothesis_axes(s, w1, w2)
     with_decoy = ref.decoy_tilt is not None
+    # Body axes of the two hypotheses: the stacked product is, slice for slice, the product
+    # body_axes makes (numpy's matmul runs the same kernel per 3x3 slice).
+    axes = raw @ ref.tilt.T
     if not c.k and not with_decoy:
-        return 0.0, cap_mm, -np.inf
+        return 0.0, cap_mm, -np.inf, axes
     # Predicted template markers under each hypothesis (h, k, 3): real, then the decoy's.
     real_t, decoy_t = c.templates(size)
-    pred = centre + np.einsum("kj,hij->hki", real_t, raw @ ref.tilt.T)
+    pred = centre + np.einsum("kj,hij->hki", real_t, axes)
     if with_decoy:
         pred_decoy = centre + np.einsum("kj,hij->hki", decoy_t, raw @ ref.decoy_tilt.T)
         d = _nearest(points, np.concatenate([pred, pred_decoy], axis=1), cap_mm)
@@ -162,9 +180,9 @@ def body_fit_scores(
     else:
         evidence, best = 0.0, cap_mm
     if not with_decoy:
-        return evidence, best, -np.inf
+        return evidence, best, -np.inf, axes
     real = mean_last(real_d[:, c.keep_idx]).min()
-    return evidence, best, float(real - mean_last(decoy_d).min())
+    return evidence, best, float(real - mean_last(decoy_d).min()), axes
 
 
 def labelled_evidence(
@@ -207,6 +225,15 @@ def travel_evidence(
     za = body_axes(s, w1, w2, ref)[:, 2]
     zb = body_axes(s, w2, w1, ref)[:, 2]
     return float(velocity @ (za - zb)) / (2.0 * speed)
+
+
+def travel_from_axes(velocity: np.ndarray, axes: np.ndarray, min_speed: float) -> float:
+    """`travel_evidence` from the hypotheses' body axes `body_fit` made for the same triangle
+    (the same numbers, without making the axes again)."""
+    speed = math.sqrt(velocity.dot(velocity))  # np.linalg.norm: sqrt of the same dot product
+    if not math.isfinite(speed) or speed < min_speed:
+        return 0.0
+    return float(velocity @ (axes[0][:, 2] - axes[1][:, 2])) / (2.0 * speed)
 
 
 def translation_evidence(

@@ -130,6 +130,7 @@ class PelvisTracker:
         self.centres: deque[np.ndarray] = deque(maxlen=11)
         self.motion = PelvisMotion(self.window, self.ref.scale, self.cfg)
         self.t = -1
+        self._fit_axes: np.ndarray | None = None  # body axes of the last body fit's hypotheses
         # Per-frame constants, made once (the same expressions the checks used inline).
         self._dt_s = 1.0 / self.cfg.rate
         r = self.ref
@@ -324,12 +325,15 @@ class PelvisTracker:
         self, pos: np.ndarray, idx: list[int], size: float
     ) -> tuple[bool, float, float, float]:
         """Whether (spine, waist 1, waist 2) at these frame indices fits a body: the template gate
-        and the STOM decoy test. Returns (ok, side evidence mm, template score, decoy margin)."""
+        and the STOM decoy test. Returns (ok, side evidence mm, template score, decoy margin);
+        the hypotheses' body axes are kept in `_fit_axes` for the travel evidence."""
         others = np.ones(len(pos), bool)
         others[idx] = False
         s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
         cap = self.cfg.template_cap_mm * self.ref.scale * size
-        delta, score, decoy = side.body_fit_scores(pos[others], s_, w1, w2, self.ref, cap, size)
+        delta, score, decoy, self._fit_axes = side.body_fit(
+            pos[others], s_, w1, w2, self.ref, cap, size
+        )
         ok = (
             score <= self.cfg.template_gate_mm * self.ref.scale * size
             and decoy <= self.cfg.decoy_margin_mm * self.ref.scale
@@ -443,10 +447,14 @@ class PelvisTracker:
         self.last_full, self.last_full_t = self.est.copy(), self.t
         return list(idx)
 
-    def _travel(self, s, w1, w2) -> float:
+    def _travel(self, s, w1, w2, axes: np.ndarray | None = None) -> float:
+        """Travel evidence for (s, w1, w2); `axes`: that triangle's hypotheses' body axes when
+        the body fit just made them."""
         if len(self.centres) < self.centres.maxlen:
             return 0.0
         v = (self.centres[-1] - self.centres[0]) / ((len(self.centres) - 1) * self._dt())
+        if axes is not None:
+            return side.travel_from_axes(v, axes, self.cfg.travel_min_speed_mm_s)
         return side.travel_evidence(v, s, w1, w2, self.ref, self.cfg.travel_min_speed_mm_s)
 
     def _check_body(self, pos, points, labels, label_index) -> None:
@@ -455,7 +463,7 @@ class PelvisTracker:
         s_, l_, r_ = (pos[p] for p in points)
         if self.cfg.size_range != (1.0, 1.0):
             r = self.ref
-            k = (np.linalg.norm(s_ - l_) + np.linalg.norm(s_ - r_) + np.linalg.norm(l_ - r_)) / (
+            k = (_norm(s_ - l_) + _norm(s_ - r_) + _norm(l_ - r_)) / (
                 r.d_spine_left + r.d_spine_right + r.d_waists
             )
             self.size = float(np.clip(0.98 * self.size + 0.02 * k, *self.cfg.size_range))
@@ -481,7 +489,7 @@ class PelvisTracker:
                 side.labelled_evidence(pos, labels, s_, l_, r_, self.ref, label_index)
                 / self.cfg.template_scale_mm
             )
-        value += self.cfg.travel_weight * self._travel(s_, l_, r_)
+        value += self.cfg.travel_weight * self._travel(s_, l_, r_, self._fit_axes)
         if self.evidence.add(value, "template"):
             self.keys[[LEFT, RIGHT]] = self.keys[[RIGHT, LEFT]]
             self.est[[LEFT, RIGHT]] = self.est[[RIGHT, LEFT]]
@@ -489,16 +497,15 @@ class PelvisTracker:
             self.probation[[LEFT, RIGHT]] = self.probation[[RIGHT, LEFT]]
 
     def _result(self, points: list[int], measured: int) -> PelvisResult:
+        age = 0 if self.est is None else self.t - max(self.seen_t.tolist())
         if not self.has_identity or self.est is None:
             state = "searching"
         else:
-            age = self.t - int(self.seen_t.max())
             state = "found" if age <= self.cfg.coast_frames else "lost"
-        age = 0 if self.est is None else int(self.t - int(self.seen_t.max()))
         return PelvisResult(
             state=state,
             points=tuple(points),  # type: ignore[arg-type]
-            keys=tuple(int(k) for k in self.keys),  # type: ignore[arg-type]
+            keys=tuple(self.keys.tolist()),  # type: ignore[arg-type]
             positions=None if self.est is None else self.est.copy(),
             measured=measured,
             age_frames=age,

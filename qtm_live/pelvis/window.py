@@ -13,10 +13,13 @@ import numpy as np
 from qtm_live.frame import Frame
 
 
-def point_keys(frame: Frame) -> np.ndarray:
-    """(n,) int64 identity key per point: 2*track_id if stitched, else 2*id + 1."""
-    tid = frame.track_ids
-    return np.where(tid >= 0, 2 * tid, 2 * frame.ids + 1)
+def point_keys(frame: Frame, which: np.ndarray | None = None) -> np.ndarray:
+    """(n,) int64 identity key per point: 2*track_id if stitched, else 2*id + 1; of the points
+    at indices `which` only, when given."""
+    tid, ids = frame.track_ids, frame.ids
+    if which is not None:
+        tid, ids = tid[which], ids[which]
+    return np.where(tid >= 0, 2 * tid, 2 * ids + 1)
 
 
 class PointWindow:
@@ -52,29 +55,34 @@ class PointWindow:
         self.t += 1
         row = self.row
         # Free slots of keys not seen within the window.
-        stale = (self.slot_key >= 0) & (self.last_seen <= self.t - self.length)
-        if stale.any():
-            for s in np.flatnonzero(stale):
-                self.slot_of.pop(int(self.slot_key[s]), None)
+        stale = np.flatnonzero((self.slot_key >= 0) & (self.last_seen <= self.t - self.length))
+        if len(stale):
+            for key in self.slot_key[stale].tolist():
+                self.slot_of.pop(key, None)
             self.slot_key[stale] = -1
         self.pos[row] = np.nan
-        slots = np.empty(len(keys), dtype=np.int64)
-        for k, key in enumerate(keys.tolist()):
-            s = self.slot_of.get(key)
+        get = self.slot_of.get
+        found = []
+        for key in keys.tolist():
+            s = get(key)
             if s is None:
                 s = self._allocate(key)
-            slots[k] = s
-        srt = np.sort(slots)
-        if len(slots) > 1 and (srt[1:] == srt[:-1]).any():
+            found.append(s)
+        slots = np.array(found, dtype=np.int64)
+        if len(set(found)) < len(found):
             # Two points with one key in a frame (a stitching fault): keep the first of each.
             _, first = np.unique(slots, return_index=True)
             keep = np.zeros(len(slots), bool)
             keep[first] = True
             slots = np.where(keep, slots, -1)
-        ok = slots >= 0
-        self.pos[row, slots[ok]] = positions[ok]
-        self.last_seen[slots[ok]] = self.t
-        self.counts[row] = int(ok.sum())
+            ok = slots >= 0
+            self.pos[row, slots[ok]] = positions[ok]
+            self.last_seen[slots[ok]] = self.t
+            self.counts[row] = int(ok.sum())
+            return slots
+        self.pos[row, slots] = positions
+        self.last_seen[slots] = self.t
+        self.counts[row] = len(found)
         return slots
 
     def _allocate(self, key: int) -> int:

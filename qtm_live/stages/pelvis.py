@@ -169,17 +169,18 @@ class PelvisStage(Stage):
 
     def step(self, frame: Frame) -> Frame:
         # Excluded by cleaning, or not a position at all (a source may pass NaN for a gap).
-        usable = np.flatnonzero((frame.flags == 0) & np.isfinite(frame.positions).all(axis=1))
-        keys_all = point_keys(frame)
+        fin = np.isfinite(frame.positions)
+        usable = np.flatnonzero((frame.flags == 0) & fin[:, 0] & fin[:, 1] & fin[:, 2])
         labels_in = frame.labels[usable]
-        have_labels = bool((labels_in >= 0).any())
+        have_labels = np.count_nonzero(labels_in >= 0) > 0
         res = self.tracker.step(
-            keys_all[usable],
+            point_keys(frame, usable),
             frame.positions[usable],
             labels_in if have_labels else None,
             self.context.markerset.index if have_labels else None,
         )
-        points = [int(usable[i]) if i >= 0 else -1 for i in res.points]
+        at = usable.tolist()
+        points = [at[i] if i >= 0 else -1 for i in res.points]
         # Keys back to the ids they came from: even keys are track ids, odd trajectory ids.
         ids = [(-1 if k < 0 else (k // 2 if k % 2 == 0 else (k - 1) // 2)) for k in res.keys]
         kinds = ["none" if k < 0 else ("track" if k % 2 == 0 else "trajectory") for k in res.keys]
@@ -190,7 +191,7 @@ class PelvisStage(Stage):
             "id_kinds": kinds,
             "side_confidence": float(res.side_confidence),
             "side_evidence": res.side_evidence,
-            "positions": None if res.positions is None else res.positions.copy(),
+            "positions": res.positions,  # the tracker's own copy, made for this frame
             "measured": int(res.measured),
             "age_frames": int(res.age_frames),
         }
@@ -203,6 +204,9 @@ class PelvisStage(Stage):
                     continue
                 labels[p] = self.label_ids[role]
                 conf[p] = 0.99 if role == 0 else max(0.5, res.side_confidence) * 0.99
+            # Read-only: the frame takes them as they are instead of copying them again.
+            labels.flags.writeable = False
+            conf.flags.writeable = False
             changes["labels"] = labels
             changes["confidences"] = conf
         return frame.evolve(**changes)
