@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from qtm_live.labeller.slots import Slots
 
@@ -209,7 +210,7 @@ def track_kinematics(pos: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarr
     return v.astype(np.float32), a.astype(np.float32)
 
 
-def body_frame(spine: np.ndarray, lwaist: np.ndarray, rwaist: np.ndarray) -> np.ndarray:
+def body_frame(spine: ArrayLike, lwaist: ArrayLike, rwaist: ArrayLike) -> np.ndarray:
     """World -> pelvis body frame (4x4 float64): origin at the waist midpoint, +y to the
     left waist, +x forward (away from SPINE, orthogonal to y), +z = x cross y (up in T-pose).
 

@@ -158,20 +158,27 @@ class IncrementalLSTM:
         rows, new = self.slots.rows(keys)
         self._fit()
         cap = self._cap
+        age = self.age
         if new.any():
-            self.age[rows[new]] = 0
-        a = self.age[rows]
-        self.age[rows] = a + 1
+            age[rows[new]] = 0
+        a = age.take(rows)
+        age[rows] = a + 1
         half = self.window // 2
         age0 = a % self.window  # steps since state 0's restart (0: restarts now; new tracks too)
-        live1 = np.flatnonzero(a >= half)  # tracks whose second state is stepped
+        live1 = (a >= half).nonzero()[0]  # tracks whose second state is stepped
         m = len(live1)
-        put = rows if m == 0 else np.concatenate((rows, rows[live1] + cap))
         take = np.where(age0 == 0, 2 * cap, rows)
         if m:
-            age1 = (a[live1] - half) % self.window
-            take = np.concatenate((take, np.where(age1 == 0, 2 * cap, rows[live1] + cap)))
+            r1 = rows.take(live1)
+            r1 += cap
+            put = np.concatenate((rows, r1))
+            age1 = a.take(live1)
+            age1 -= half
+            age1 %= self.window
+            take = np.concatenate((take, np.where(age1 == 0, 2 * cap, r1)))
             xsel = np.concatenate((np.arange(n), live1))
+        else:
+            put = rows
         x = np.ascontiguousarray(feats, dtype=np.float32)
         inp = None  # the layer's input per stepped state row (n + m, hidden) after layer 0
         for layer, (wi, wh, b) in enumerate(self._w):
@@ -203,8 +210,8 @@ class IncrementalLSTM:
         # has run longer than the first since their restarts)
         if m:
             osel = np.arange(n)
-            older = np.flatnonzero(age1 > age0[live1])
-            osel[live1[older]] = n + older
+            older = (age1 > age0.take(live1)).nonzero()[0]
+            osel[live1.take(older)] = n + older
             out = inp.take(osel, axis=0)
         else:
             out = np.ascontiguousarray(inp)
@@ -212,7 +219,7 @@ class IncrementalLSTM:
         z = torch.addmm(b1, torch.from_numpy(out), w1)
         z.relu_()
         logits = torch.addmm(b2, z, w2).numpy()
-        logits -= logits.max(axis=1, keepdims=True)
+        logits -= np.maximum.reduce(logits, axis=1, keepdims=True)
         e = np.exp(logits, out=logits)
-        e /= e.sum(axis=1, keepdims=True)
+        e /= np.add.reduce(e, axis=1, keepdims=True)  # what e.sum does, without its wrapper
         return e

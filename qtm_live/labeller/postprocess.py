@@ -100,15 +100,17 @@ def rigid_check(
     support = None
     if pairs is not None:
         pa, pb, pmean, plim, pseg = pairs
-        pt = np.full(len(mean), -1, dtype=np.int64)
-        lab = np.flatnonzero(labels >= 0)
+        pt = np.full(len(mean), -1, dtype=np.int64)  # label -> point
+        lab = (labels >= 0).nonzero()[0]
         pt[labels[lab]] = lab
-        ia, ib = pt[pa], pt[pb]
-        both = np.flatnonzero((ia >= 0) & (ib >= 0))
-        diff = pos[ia[both]] - pos[ib[both]]
-        d = np.sqrt(np.einsum("ij,ij->i", diff, diff)).astype(np.float64)
-        d -= pmean[both]
-        bad = np.abs(d, out=d) > plim[both]
+        ia, ib = pt.take(pa), pt.take(pb)
+        both = ((ia >= 0) & (ib >= 0)).nonzero()[0]  # pairs with both labels present
+        diff = pos.take(ia.take(both), axis=0)
+        diff -= pos.take(ib.take(both), axis=0)
+        d = np.einsum("ij,ij->i", diff, diff)
+        d = np.sqrt(d, out=d).astype(np.float64)
+        d -= pmean.take(both)
+        bad = np.abs(d, out=d) > plim.take(both)
         if not bad.any():
             return labels  # the common frame: every labelled pair within its limits
         check = sorted(set(pseg[both[bad]].tolist()))

@@ -27,6 +27,7 @@ ankle's label is caught by its distance to the knee, and a missing shank label c
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -168,53 +169,63 @@ class LabelLstm(Stage):
     def _align(self, frame: Frame, usable_idx: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """Transform world->aligned for this frame (None before any pelvis) and the pinned
         labels (n,) per frame point."""
-        pinned = np.full(frame.n, -1, dtype=np.int64)
-        pel = frame.meta.get("pelvis")
+        n = len(frame.positions)
+        pinned = np.full(n, -1, dtype=np.int64)
+        meta = frame.meta
+        pel = meta.get("pelvis")
         t = None
         if pel is not None and hasattr(pel, "get"):
             pts = [int(i) for i in (pel.get("points") or [])]
             if len(pts) == 3:
                 for j, i in enumerate(pts):
-                    if 0 <= i < frame.n:
+                    if 0 <= i < n:
                         pinned[i] = self._pelvis_labels[j]
             if self.params.alignment == "pelvis":  # type: ignore[attr-defined]
                 ppos = pel.get("positions")
-                if ppos is None and len(pts) == 3 and all(0 <= i < frame.n for i in pts):
+                if ppos is None and len(pts) == 3 and all(0 <= i < n for i in pts):
                     ppos = frame.positions[pts]
                 if ppos is not None:
-                    ppos = np.asarray(ppos, dtype=np.float64).reshape(3, 3)
-                    cand = body_frame(ppos[0], ppos[1], ppos[2])
-                    if np.isfinite(cand).all():
+                    # three points as Python floats: body_frame does its 3-vector math on them
+                    spine, lw, rw = np.asarray(ppos, dtype=np.float64).reshape(3, 3).tolist()
+                    cand = body_frame(spine, lw, rw)
+                    # the sum is finite exactly when every entry is (entries are bounded
+                    # rotations and translations in mm, far from overflow)
+                    if math.isfinite(cand.sum()):
                         t, self.alignment_source = cand, "pelvis"
-        al = frame.meta.get("alignment")
-        no_pelvis_yet = hasattr(al, "get") and al.get("source") == "none"
-        if t is None and frame.meta.get("transform") is not None and not no_pelvis_yet:
-            cand = np.asarray(frame.meta["transform"], dtype=np.float64)
-            if cand.shape == (4, 4) and np.isfinite(cand).all():
-                t, self.alignment_source = cand, "transform"
+        if t is None:
+            al = meta.get("alignment")
+            no_pelvis_yet = hasattr(al, "get") and al.get("source") == "none"
+            if meta.get("transform") is not None and not no_pelvis_yet:
+                cand = np.asarray(meta["transform"], dtype=np.float64)
+                if cand.shape == (4, 4) and np.isfinite(cand).all():
+                    t, self.alignment_source = cand, "transform"
         if t is None and self._transform is not None:
             t, self.alignment_source = self._transform, "last"
         if t is None:
-            t = np.eye(4)
-            if len(usable_idx):
-                t[:3, 3] = -frame.positions[usable_idx].mean(axis=0)
             self.alignment_source = "centroid"
             return None, pinned
-        else:
-            self._transform = t
+        self._transform = t
         return t, pinned
 
     # -- the step --------------------------------------------------------------------------
     def step(self, frame: Frame) -> Frame:
-        assert self._ckpt is not None
+        ckpt = self._ckpt
+        assert ckpt is not None
         p: LabelLstmParams = self.params  # type: ignore[assignment]
-        cfg = self._ckpt.cfg
+        cfg = ckpt.cfg
         self._count += 1
-        usable = frame.usable
-        uidx = np.flatnonzero(usable)
-        tid = frame.track_ids[uidx]
-        keys = np.where(tid >= 0, tid, -(frame.ids[uidx] + 2))
-        upos = frame.positions[uidx]
+        n = len(frame.positions)
+        usable = frame.flags == 0
+        uidx = usable.nonzero()[0]
+        # every point usable (the common frame): the usable subset is the frame itself, so
+        # the gathers into it and the scatters back are skipped
+        whole = len(uidx) == n
+        if whole:
+            tid, upos = frame.track_ids, frame.positions
+            keys = np.where(tid >= 0, tid, -(frame.ids + 2))
+        else:
+            tid, upos = frame.track_ids[uidx], frame.positions[uidx]
+            keys = np.where(tid >= 0, tid, -(frame.ids[uidx] + 2))
         t, pinned_all = self._align(frame, uidx)
         stride = self._stride()
         if t is not None and (self._count - 1) % stride == 0:
@@ -225,7 +236,7 @@ class LabelLstm(Stage):
             # kinematics in the world frame: relative speed magnitudes do not depend on the
             # frame, and this way the body frame's jitter does not enter them
             vel, acc = self._kin.update(keys, upos, self._steps, stride / self.context.rate)
-            feats = frame_features(pos, vel, acc, cfg.k, self._ckpt.normaliser, cfg.five_input)
+            feats = frame_features(pos, vel, acc, cfg.k, ckpt.normaliser, cfg.five_input)
             prob = self._lstm.step(keys, feats)
             mlp, w = self._evidence.add_mean(keys, prob)
         else:
@@ -236,16 +247,22 @@ class LabelLstm(Stage):
             self._label = np.concatenate([self._label, np.full(grow, -1, np.int64)])
             self._last_seen = np.concatenate([self._last_seen, np.zeros(grow, np.int64)])
             self._row_key = np.concatenate([self._row_key, np.zeros(grow, np.int64)])
-        self._label[rows[new]] = -1
-        self._row_key[rows] = keys
-        current = self._label[rows]
+        if new.any():
+            # a row changes hands only when a new key gets it
+            self._label[rows[new]] = -1
+            self._row_key[rows[new]] = keys[new]
+        current = self._label.take(rows)
         lab_u, conf_u = assign_labels(
-            mlp, w, current, pinned_all[uidx], min_prob=p.min_prob, hysteresis=p.hysteresis, weight_cap=p.weight_cap
+            mlp, w, current, pinned_all if whole else pinned_all[uidx],
+            min_prob=p.min_prob, hysteresis=p.hysteresis, weight_cap=p.weight_cap,
         )
-        labels = np.full(frame.n, -1, dtype=np.int64)
-        conf = np.zeros(frame.n, dtype=np.float32)
-        labels[uidx] = lab_u
-        conf[uidx] = conf_u
+        if whole:
+            labels, conf = lab_u, conf_u
+        else:
+            labels = np.full(n, -1, dtype=np.int64)
+            conf = np.zeros(n, dtype=np.float32)
+            labels[uidx] = lab_u
+            conf[uidx] = conf_u
         if p.rigid_check:
             labels = rigid_check(
                 frame.positions, labels, conf, self._rigid_groups, self._mean, self._sd, k_sd=p.rigid_k_sd,
@@ -253,35 +270,38 @@ class LabelLstm(Stage):
                 table=self._table, pairs=self._pairs,
             )
             conf[labels < 0] = 0.0
-        not_marker = np.zeros(frame.n, dtype=bool)
-        not_marker[uidx] = (np.exp(mlp[:, -1]) > p.not_marker_prob) & (labels[uidx] < 0)
+        nm_u = np.exp(mlp[:, -1]) > p.not_marker_prob
+        nm_u &= (labels if whole else labels[uidx]) < 0
+        if whole:
+            not_marker = nm_u
+        else:
+            not_marker = np.zeros(n, dtype=bool)
+            not_marker[uidx] = nm_u
         if p.procrustes:
-            cand = usable.copy()
             labels, filled = procrustes_fill(
-                frame.positions, labels, cand, self._fill_groups, self._reference, self._mean, self._sd,
+                frame.positions, labels, usable, self._fill_groups, self._reference, self._mean, self._sd,
                 tol_mm=p.procrustes_tol_mm, k_sd=p.rigid_k_sd, floor_mm=p.rigid_floor_mm, table=self._table,
             )
             for i, m in filled:
                 conf[i] = 0.5
                 not_marker[i] = False
         # revisions: a present track whose label changes from one label to another / to none
-        names = self.context.markerset.labels
         revisions = []
-        new_lab = labels[uidx]
-        changed = np.flatnonzero((current >= 0) & (new_lab != current))
-        for j in changed.tolist():
-            old, nl = int(current[j]), int(new_lab[j])
-            revisions.append(
-                Revision(
-                    track_id=int(keys[j]), from_frame=frame.number, old_label=names[old],
-                    new_label=names[nl] if nl >= 0 else None,
-                    reason="label_lstm: evidence" if nl >= 0 else "label_lstm: label dropped",
+        new_lab = labels if whole else labels[uidx]
+        changed = ((current >= 0) & (new_lab != current)).nonzero()[0]
+        if len(changed):
+            names = self.context.markerset.labels
+            for j in changed.tolist():
+                old, nl = int(current[j]), int(new_lab[j])
+                revisions.append(
+                    Revision(
+                        track_id=int(keys[j]), from_frame=frame.number, old_label=names[old],
+                        new_label=names[nl] if nl >= 0 else None,
+                        reason="label_lstm: evidence" if nl >= 0 else "label_lstm: label dropped",
+                    )
                 )
-            )
         self._label[rows] = new_lab
         self._last_seen[rows] = self._count
-        flags = frame.flags.copy()
-        flags[not_marker] |= np.uint16(Flag.NOT_A_MARKER)
         self._forget()
         meta: dict = {}
         if revisions:
@@ -289,7 +309,12 @@ class LabelLstm(Stage):
         fb = self.context.extras.get("stitch_feedback")
         if fb is not None and hasattr(fb, "update"):
             fb.update(frame.track_ids, labels)
-        return frame.evolve(labels=labels.astype(np.int16), confidences=conf, flags=flags, meta_update=meta)
+        out = {"labels": labels.astype(np.int16), "confidences": conf}
+        if not_marker.any():  # else the flags stay the input's (nothing to add)
+            flags = frame.flags.copy()
+            flags[not_marker] |= np.uint16(Flag.NOT_A_MARKER)
+            out["flags"] = flags
+        return frame.evolve(**out, meta_update=meta)
 
     def _forget(self) -> None:
         """Drop the state of tracks unseen for `forget_after_frames` (memory stays bounded)."""
