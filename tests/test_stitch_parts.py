@@ -152,6 +152,34 @@ def test_neighbour_predictor_carries_a_marker_with_its_rigid_neighbours():
     assert np.linalg.norm(pred - later[1]) < 1.0 and sigma < 40
 
 
+def test_neighbour_predict_many_gives_predict_one_bit_for_bit():
+    """The batched prediction (used per frame) must equal the one-loss prediction exactly:
+    losses with 0-3 neighbours, some of them not visible now."""
+    rng = np.random.default_rng(3)
+    np_ = NeighbourPredictor(100.0)
+    tracks_now = np.array([40, 3, 17, 8, 25, 11])
+    pos_now = rng.normal(0, 300, (tracks_now.size, 3))
+    pool = np.array([3, 8, 11, 17, 25, 40, 99, 120])  # 99 and 120 are not visible now
+    losses = []
+    for i in range(120):
+        k = int(rng.integers(0, 4))
+        nb = rng.choice(pool, size=k, replace=False)
+        losses.append(Loss(frame=int(rng.integers(0, 30)), position=rng.normal(0, 300, 3), velocity=np.zeros(3),
+                           nb_tracks=nb.astype(np.int64), nb_positions=rng.normal(0, 300, (k, 3)),
+                           val_error=float(rng.uniform(0, 20))))
+    order = np.argsort(tracks_now, kind="stable")
+    pred, sigma, ok = np_.predict_many(losses, 40, tracks_now, pos_now, (order, tracks_now[order]))
+    kinds = set()
+    for i, ls in enumerate(losses):
+        one = np_.predict_one(ls.position, ls.nb_tracks, ls.nb_positions, ls.val_error, 40 - ls.frame,
+                              tracks_now, pos_now)
+        assert ok[i] == (one is not None)
+        if one is not None:
+            assert np.array_equal(pred[i], one[0]) and sigma[i] == one[1]
+            kinds.add(int(np.isin(ls.nb_tracks, tracks_now).sum()))
+    assert kinds == {1, 2, 3}  # every kind of transform was compared
+
+
 def test_segment_predictor_uses_labelled_neighbours():
     sp = SegmentPredictor(100.0)
     body = np.array([[0.0, 0, 0], [200, 0, 0], [0, 150, 0]])

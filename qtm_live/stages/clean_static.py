@@ -45,7 +45,7 @@ def norm_gap_clusters(norms: np.ndarray, n_sd: float) -> np.ndarray:
     n = norms.size
     if n < 3:
         return np.zeros(n, np.int64)
-    order = np.argsort(norms, kind="stable")
+    order = norms.argsort(kind="stable")
     diffs = np.diff(norms[order])
     sd = diffs.std()
     cut = diffs > diffs.mean() + n_sd * sd if sd > 0 else np.zeros(diffs.size, bool)
@@ -98,7 +98,7 @@ class CleanStatic(Stage):
             n_long = int((long_lived & ~was_static).sum())
             body_moves = n_moving >= max(p.min_moving, p.moving_fraction * n_long)
             if body_moves:
-                cand = np.flatnonzero(candidates)
+                cand = candidates.nonzero()[0]
                 d2 = ((pos[cand, None, :] - pos[None, moving, :]) ** 2).sum(-1)
                 far = d2.min(axis=1) > p.min_separation_mm**2
                 norms = np.sqrt((pos.astype(np.float64) ** 2).sum(1))

@@ -51,7 +51,7 @@ def _member(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
     """values in sorted_set (np.isin without its sort of both arrays; both are small)."""
     if sorted_set.size == 0:
         return np.zeros(values.shape, bool)
-    pos = np.minimum(np.searchsorted(sorted_set, values), sorted_set.size - 1)
+    pos = np.minimum(sorted_set.searchsorted(values), sorted_set.size - 1)
     return sorted_set[pos] == values
 
 
@@ -190,13 +190,13 @@ class Stitch(Stage):
                 loss.nb_tracks, loss.nb_positions, loss.val_error = nb, nb_pos, err
         label = self.feedback.label(track.track_id)
         if label < 0 and prev is not None:
-            hit = np.flatnonzero(prev[1] == track.track_id)
+            hit = (prev[1] == track.track_id).nonzero()[0]
             if hit.size:
                 label = int(prev[2][hit[0]])
         loss.label = label
         if label >= 0 and prev is not None and prev[0] == last and p.use_segments:
             nb = self._neighbours[label]
-            sel = np.flatnonzero(np.isin(prev[2], nb) & (prev[1] != track.track_id))
+            sel = (np.isin(prev[2], nb) & (prev[1] != track.track_id)).nonzero()[0]
             if sel.size:
                 # One position per neighbour label (the first, if the labeller gave a label twice).
                 labs, first = np.unique(prev[2][sel], return_index=True)
@@ -209,20 +209,18 @@ class Stitch(Stage):
                  labels_now: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Each loss's prediction: the tightest of own motion, moving neighbours, segment."""
         pred, sigma = self.motion.predict(losses, frame)
-        by_track = sorted_tracks(tracks_now)
-        for i, loss in enumerate(losses):
-            nb = None
-            if loss.nb_tracks.size:
-                nb = self.neighbour.predict_one(loss.position, loss.nb_tracks, loss.nb_positions, loss.val_error,
-                                                frame - loss.frame, tracks_now, pos_now, by_track)
-                if nb is not None and nb[1] < sigma[i]:
-                    pred[i], sigma[i] = nb
-            # The labelled segment is the fallback: the moving neighbours were validated on
-            # this marker's own recent motion, the segment model only assumed rigid.
-            if nb is None and labels_now is not None and loss.neighbour_labels.size:
-                seg = self.segment.predict_one(loss, frame, labels_now, pos_now)
-                if seg is not None and seg[1] < sigma[i]:
-                    pred[i], sigma[i] = seg
+        nb_pred, nb_sigma, nb_ok = self.neighbour.predict_many(losses, frame, tracks_now, pos_now,
+                                                               sorted_tracks(tracks_now))
+        better = nb_ok & (nb_sigma < sigma)
+        pred[better], sigma[better] = nb_pred[better], nb_sigma[better]
+        # The labelled segment is the fallback: the moving neighbours were validated on
+        # this marker's own recent motion, the segment model only assumed rigid.
+        if labels_now is not None:
+            for i in (~nb_ok).nonzero()[0].tolist():
+                if losses[i].neighbour_labels.size:
+                    seg = self.segment.predict_one(losses[i], frame, labels_now, pos_now)
+                    if seg is not None and seg[1] < sigma[i]:
+                        pred[i], sigma[i] = seg
         return pred, sigma
 
     def _detach(self, track: Track, why: str, *, active: bool) -> TrackRevision:
@@ -308,7 +306,7 @@ class Stitch(Stage):
             # Resumptions: a lost track's own tracklet id came back after a gap (so it is new
             # this frame: a tracklet usable last frame cannot belong to a lost track).
             if store.lost:
-                back = np.flatnonzero(~_member(ids, self._active_sorted))
+                back = (~_member(ids, self._active_sorted)).nonzero()[0]
                 for i in back[track_of[back] >= 0].tolist():
                     track = store.lost.get(int(track_of[i]))
                     if track is not None and track.tracklet == int(ids[i]):
@@ -321,7 +319,7 @@ class Stitch(Stage):
             self._delete(track)
 
         # 3. Births: trajectory ids with no track yet, joined to a lost track or new.
-        births = np.flatnonzero(track_of < 0)
+        births = (track_of < 0).nonzero()[0]
         labels_now = None
         if births.size:
             spacing = self.params.min_spacing_mm  # type: ignore[attr-defined]
@@ -336,7 +334,7 @@ class Stitch(Stage):
                        if self.initiator.joinable(t) and t.loss.frame < n and not t.loss.crowded] if candidates.size else []
             if targets:
                 # Coarse reach: no prediction for losses no joinable birth could physically be.
-                last = np.stack([t.loss.position for t in targets])
+                last = np.array([t.loss.position for t in targets])
                 dt = n - np.fromiter((t.loss.frame for t in targets), np.int64, len(targets))
                 reach = self.params.max_speed_mm_s * dt / self.context.rate + 200.0  # type: ignore[attr-defined]
                 d2 = ((pos[candidates, None, :] - last[None, :, :]) ** 2).sum(-1)
@@ -366,7 +364,7 @@ class Stitch(Stage):
                         plausible = ~(r_birth > 0.5 * (srt[(k - 1) // 2] + srt[k // 2]) + ghost_res)
                         allowed = plausible[:, None] if allowed is None else allowed & plausible[:, None]
                 bi, li, conf = self.associator.associate(pos[candidates], pred, sigma, allowed)
-                bi = np.searchsorted(births, candidates[bi])  # index into births
+                bi = births.searchsorted(candidates[bi])  # index into births
             joined = np.zeros(births.size, bool)
             for b, k, c in zip(bi.tolist(), li.tolist(), conf.tolist()):
                 if c < self.params.min_confidence:  # type: ignore[attr-defined]
@@ -385,7 +383,7 @@ class Stitch(Stage):
                     self._joined[track.track_id] = track
                 joins_out.append((tracklet, track.track_id, track.join.prev_tracklet, round(c, 4)))
                 joined[b] = True
-            for b in np.flatnonzero(~joined).tolist():
+            for b in (~joined).nonzero()[0].tolist():
                 i = births[b]
                 self._set_row(int(rows[i]), self._new_track(int(ids[i]), n))
             track_of = table["track"][rows]
@@ -427,7 +425,7 @@ class Stitch(Stage):
                 continue  # one neighbour gives translation only: too weak to overrule a join
             if labels_now is None:
                 labels_now = self._labels_now(frame, idx, track_of)
-            at = np.flatnonzero(track_of == tid)
+            at = (track_of == tid).nonzero()[0]
             if at.size == 0:
                 continue
             others = track_of != tid

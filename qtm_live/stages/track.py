@@ -61,7 +61,7 @@ class Track(Stage):
             self.reset()
         steps = 1 if self._last_number is None else frame.number - self._last_number
         self._last_number = frame.number
-        pts = np.flatnonzero((frame.flags & np.uint16(Flag.INVALID)) == 0)
+        pts = ((frame.flags & np.uint16(Flag.INVALID)) == 0).nonzero()[0]
         z = frame.positions[pts].astype(np.float64)
         k, n = self.tid.size, pts.size
         assigned_track = np.full(n, -1, np.int64)
@@ -72,7 +72,7 @@ class Track(Stage):
             d = np.sqrt(((pred[:, None, :] - z[None, :, :]) ** 2).sum(-1))
             gate = np.where(self.has_vel, p.gate_mm, p.max_speed_mm_s / self.context.rate) * np.sqrt(ahead[:, 0])
             ok = d <= gate[:, None]
-            r_any, c_any = np.flatnonzero(ok.any(1)), np.flatnonzero(ok.any(0))
+            r_any, c_any = ok.any(1).nonzero()[0], ok.any(0).nonzero()[0]
             if r_any.size:
                 sub = np.where(ok[np.ix_(r_any, c_any)], d[np.ix_(r_any, c_any)], 1e9)
                 ri, ci = linear_sum_assignment(sub)
@@ -86,7 +86,7 @@ class Track(Stage):
                 self.missed[tr] = -1  # +1 below -> 0
         self.missed += 1
         # New trajectories for unassigned points.
-        new = np.flatnonzero(assigned_track < 0)
+        new = (assigned_track < 0).nonzero()[0]
         if new.size:
             new_ids = self.next_id + np.arange(new.size)
             self.next_id += new.size

@@ -69,7 +69,7 @@ class TrajectoryTable:
 
     def _reindex(self) -> None:
         ids = self._store["ids"][: self._m]
-        self._order = np.argsort(ids, kind="stable")
+        self._order = ids.argsort(kind="stable")
         self._sorted_ids = ids[self._order]
 
     # -- lookup ----------------------------------------------------------------------
@@ -78,7 +78,7 @@ class TrajectoryTable:
         known = self._sorted_ids
         if known.size == 0 or ids.size == 0:
             return np.full(np.shape(ids), -1, np.int64)
-        pos = np.minimum(np.searchsorted(known, ids), known.size - 1)
+        pos = np.minimum(known.searchsorted(ids), known.size - 1)
         return np.where(known[pos] == ids, self._order[pos], -1)
 
     def _insert(self, new_ids: np.ndarray, frame_number: int) -> np.ndarray:
@@ -102,10 +102,11 @@ class TrajectoryTable:
         if known.size == 0 or new_ids[0] > known[-1]:  # the usual case: ids only grow
             self._sorted_ids = np.concatenate([known, new_ids])
             self._order = np.concatenate([self._order, new_rows])
-        else:
-            at = np.searchsorted(known, new_ids)
-            self._sorted_ids = np.insert(known, at, new_ids)
-            self._order = np.insert(self._order, at, new_rows)
+        else:  # a merge by sorting the few dozen ids (np.insert costs several times more)
+            merged = np.concatenate([known, new_ids])
+            by_id = merged.argsort()
+            self._sorted_ids = merged[by_id]
+            self._order = np.concatenate([self._order, new_rows])[by_id]
         return new_rows
 
     def evict(self, frame_number: int) -> np.ndarray:
@@ -154,7 +155,7 @@ class TrajectoryTable:
         rows = self.rows_of(ids)
         unknown = (rows < 0).nonzero()[0]
         if unknown.size > 1:
-            unknown = unknown[np.argsort(ids[unknown])]  # ids are unique: a sort, not np.unique
+            unknown = unknown[ids[unknown].argsort()]  # ids are unique: a sort, not np.unique
         if unknown.size:
             rows[unknown] = self._insert(ids[unknown], frame_number)
         rows.flags.writeable = False

@@ -30,8 +30,8 @@ class MotionPredictor:
         """(k, 3) predicted positions and (k,) spreads (mm) of the losses at `frame`."""
         if not losses:
             return np.zeros((0, 3)), np.zeros(0)
-        p = np.stack([ls.position for ls in losses])
-        v = np.stack([ls.velocity for ls in losses])
+        p = np.array([ls.position for ls in losses])
+        v = np.array([ls.velocity for ls in losses])
         dt = np.array([frame - ls.frame for ls in losses], np.float64)
         reach = self.tau_frames * (1.0 - np.exp(-dt / self.tau_frames))
         pred = p + v * reach[:, None]
@@ -40,9 +40,13 @@ class MotionPredictor:
         return pred, sigma
 
 
+_EYE = np.eye(3)
+_EYE.flags.writeable = False  # handed out as the rotation of a translation-only transform
+
+
 def sorted_tracks(tracks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(stable argsort, sorted values) of a frame's track ids, for lookups by track id."""
-    order = np.argsort(tracks, kind="stable")
+    order = tracks.argsort(kind="stable")
     return order, tracks[order]
 
 
@@ -56,7 +60,7 @@ def rigid_transform(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.nd
     k = len(src)
     cs, cd = src.sum(0) / k, dst.sum(0) / k  # the means (np.mean's overhead is most of it here)
     if k == 1:
-        return np.eye(3), cd - cs
+        return _EYE, cd - cs
     a, b = src - cs, dst - cd
     if len(src) == 2:
         u, w = a[1] - a[0], b[1] - b[0]
@@ -85,7 +89,7 @@ def rigid_transform_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray,
     rotations (m, 3, 3) and translations (m, 3)."""
     m, k = dst.shape[0], src.shape[0]
     cs, cd = src.sum(0) / k, dst.sum(1) / k  # the means, without np.mean's Python layer
-    eye = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
+    eye = _EYE[None].repeat(m, axis=0)
     if k == 1:
         return eye, cd - cs
     a, b = src - cs, dst - cd[:, None, :]
@@ -111,7 +115,7 @@ def rigid_transform_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray,
     u_, _, vt = np.linalg.svd(h)
     v = np.transpose(vt, (0, 2, 1))
     d = np.sign(np.linalg.det(v @ np.transpose(u_, (0, 2, 1))))
-    dm = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
+    dm = _EYE[None].repeat(m, axis=0)
     dm[:, 2, 2] = d
     r = v @ dm @ np.transpose(u_, (0, 2, 1))
     return r, cd - r @ cs
@@ -145,8 +149,8 @@ class SegmentPredictor:
         if match.size == 0:
             return None
         src = loss.neighbour_positions[match]
-        order = np.argsort(labels_now, kind="stable")
-        at = order[np.searchsorted(labels_now[order], loss.neighbour_labels[match])]
+        order = labels_now.argsort(kind="stable")
+        at = order[labels_now[order].searchsorted(loss.neighbour_labels[match])]
         dst = pos_now[at]
         r, t = rigid_transform(src, dst)
         pred = r @ loss.position + t
@@ -187,14 +191,14 @@ class NeighbourPredictor:
                ) -> tuple[np.ndarray, np.ndarray, float]:
         """(neighbour track ids, their positions at the loss, validation error mm)."""
         none = (np.zeros(0, np.int64), np.zeros((0, 3)), np.inf)
-        at = np.flatnonzero(frames == last_frame)
+        at = (frames == last_frame).nonzero()[0]
         if at.size == 0:
             return none
         t0 = int(at[0])
         own = ring[:, slot]  # (W, 3)
         # Only tracks seen in the loss frame, and near it, can carry the marker.
         near = ((ring[t0] - own[t0]) ** 2).sum(1) <= self.radius**2  # False where NaN
-        present = np.flatnonzero(near & (slot_track >= 0))
+        present = (near & (slot_track >= 0)).nonzero()[0]
         present = present[present != slot]
         if present.size == 0:
             return none
@@ -215,7 +219,7 @@ class NeighbourPredictor:
         cand, sd = cand[keep], sd[keep]
         if cand.size == 0:
             return none
-        ranked = cand[np.argsort(sd, kind="stable")[: self.max_neighbours]]
+        ranked = cand[sd.argsort(kind="stable")[: self.max_neighbours]]
         # Validation: carry the marker from t0 to earlier frames where all are present, with
         # the best 1, 2, ... neighbours; keep the model that predicted best (three nearly
         # collinear neighbours, say, give a wild rotation, one gives translation only).
@@ -223,7 +227,7 @@ class NeighbourPredictor:
         for k in range(1, ranked.size + 1):
             nb = ranked[:k]
             src = ring[t0, nb]
-            both = np.flatnonzero(np.isfinite(own[:, 0]) & np.isfinite(ring[:, nb, 0]).all(1))
+            both = (np.isfinite(own[:, 0]) & np.isfinite(ring[:, nb, 0]).all(1)).nonzero()[0]
             both = both[both != t0]
             if both.size == 0:
                 break
@@ -235,6 +239,46 @@ class NeighbourPredictor:
                 best = (slot_track[nb].copy(), src.copy(), err)
         return best
 
+    def predict_many(self, losses: list[Loss], frame: int, tracks_now: np.ndarray, pos_now: np.ndarray,
+                     by_track: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`predict_one` for every loss at once: (k, 3) predictions, (k,) spreads and (k,) a
+        mask of the losses predicted (neighbours and some of them visible now). The same
+        arithmetic in the same order, so the same bits; one lookup for all the neighbours,
+        and the usual case (one neighbour visible: a translation) without a loop."""
+        k = len(losses)
+        pred, sigma, ok = np.zeros((k, 3)), np.full(k, np.inf), np.zeros(k, bool)
+        sizes = np.fromiter((ls.nb_tracks.size for ls in losses), np.int64, k)
+        if k == 0 or tracks_now.size == 0 or not np.count_nonzero(sizes):
+            return pred, sigma, ok
+        order, srt = by_track
+        nb_all = np.concatenate([ls.nb_tracks for ls in losses])
+        src_all = np.concatenate([ls.nb_positions for ls in losses])
+        loc = np.minimum(srt.searchsorted(nb_all), tracks_now.size - 1)
+        hit = srt[loc] == nb_all
+        owner = np.repeat(np.arange(k), sizes)
+        n_hit = np.bincount(owner[hit], minlength=k)
+        ok = n_hit > 0
+        val = np.fromiter((ls.val_error for ls in losses), np.float64, k)
+        dt = frame - np.fromiter((ls.frame for ls in losses), np.int64, k)
+        sigma = self.sigma_min + self.gain * val
+        sigma = np.where(n_hit < sizes, sigma * 2.0, sigma)  # fewer neighbours than validated with
+        growth = np.where(n_hit == 1, self.growth_translation, self.growth)
+        sigma = sigma + growth * dt / self.rate
+        dst_all = pos_now[order[loc]]
+        one = (n_hit == 1).nonzero()[0]
+        if one.size:
+            # One neighbour visible: rigid_transform is the translation dst - src, and the
+            # identity rotation leaves the position as it is.
+            at = (hit & (n_hit[owner] == 1)).nonzero()[0]  # that neighbour's entry, in loss order
+            pos = np.array([losses[i].position for i in one.tolist()])
+            pred[one] = pos + (dst_all[at] - src_all[at])
+        for i in (n_hit >= 2).nonzero()[0].tolist():
+            sel = hit & (owner == i)
+            r, t = rigid_transform(src_all[sel], dst_all[sel])
+            pred[i] = r @ losses[i].position + t
+        sigma[~ok] = np.inf
+        return pred, sigma, ok
+
     def predict_one(self, position: np.ndarray, nb_tracks: np.ndarray, nb_positions: np.ndarray, val_error: float,
                     dt_frames: int, tracks_now: np.ndarray, pos_now: np.ndarray,
                     by_track: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, float] | None:
@@ -243,7 +287,7 @@ class NeighbourPredictor:
         if nb_tracks.size == 0 or tracks_now.size == 0:
             return None
         order, srt = by_track if by_track is not None else sorted_tracks(tracks_now)
-        loc = np.searchsorted(srt, nb_tracks)
+        loc = srt.searchsorted(nb_tracks)
         loc = np.minimum(loc, tracks_now.size - 1)
         hit = srt[loc] == nb_tracks
         n_hit = np.count_nonzero(hit)
