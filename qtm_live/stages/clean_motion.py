@@ -23,7 +23,7 @@ from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
 from qtm_live.stages.base import Stage, StageParams, register_stage
-from qtm_live.stitching.history import TrajectoryTable, removed_meta
+from qtm_live.stitching.history import TrajectoryTable, with_removed
 
 _NAMES = ("velocity", "acceleration", "jerk")
 _REASONS = tuple(f"abnormal {name}" for name in _NAMES)
@@ -108,10 +108,8 @@ class CleanMotion(Stage):
         if not np.count_nonzero(bad):
             return frame
         flagged = idx[bad]
-        flags = frame.flags.copy()
-        flags[flagged] |= np.uint16(Flag.ABNORMAL_MOTION)
         reasons = [_REASONS[w] for w in t["why"][rows[bad]].tolist()]
-        return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[flagged], reasons))
+        return with_removed(frame, self.name, flagged, Flag.ABNORMAL_MOTION, reasons)
 
     def _abnormal(self, means: np.ndarray, established: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per trajectory: abnormal in any profile (repeated SD test), and which profile.

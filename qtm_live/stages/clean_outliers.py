@@ -23,7 +23,7 @@ from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
 from qtm_live.stages.base import Stage, StageParams, register_stage
-from qtm_live.stitching.history import TrajectoryTable, removed_meta
+from qtm_live.stitching.history import TrajectoryTable, with_removed
 
 
 class CleanOutliersParams(StageParams):
@@ -93,7 +93,5 @@ class CleanOutliers(Stage):
         if not np.count_nonzero(out):
             return frame
         flagged = idx[out]
-        flags = frame.flags.copy()
-        flags[flagged] |= np.uint16(Flag.FAR_OUTLIER)
         reasons = [f"{v / 1000:.2f} m from the {p.reference}" for v in d[out].tolist()]
-        return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[flagged], reasons))
+        return with_removed(frame, self.name, flagged, Flag.FAR_OUTLIER, reasons)

@@ -12,7 +12,7 @@ from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
 from qtm_live.stages.base import Stage, StageParams, register_stage
-from qtm_live.stitching.history import TrajectoryTable, removed_meta
+from qtm_live.stitching.history import TrajectoryTable, with_removed
 
 
 class CleanOverlapParams(StageParams):
@@ -63,7 +63,5 @@ class CleanOverlap(Stage):
         if not drop:
             return frame
         drop_idx = usable[np.asarray(drop)]
-        flags = frame.flags.copy()
-        flags[drop_idx] |= np.uint16(Flag.OVERLAP)
         reasons = [f"closer than {self.params.min_distance_mm:.1f} mm to a better point"] * len(drop)  # type: ignore[attr-defined]
-        return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[drop_idx], reasons))
+        return with_removed(frame, self.name, drop_idx, Flag.OVERLAP, reasons)

@@ -24,7 +24,7 @@ from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
 from qtm_live.stages.base import Stage, StageParams, register_stage
-from qtm_live.stitching.history import TrajectoryTable, removed_meta
+from qtm_live.stitching.history import TrajectoryTable, with_removed
 
 
 class CleanStaticParams(StageParams):
@@ -113,8 +113,6 @@ class CleanStatic(Stage):
         if not np.count_nonzero(static):
             return frame
         flagged = idx[static]
-        flags = frame.flags.copy()
-        flags[flagged] |= np.uint16(Flag.STATIC)
         secs = (still_frames[static] / self.context.rate).round(1)
         reasons = [f"still {s:.1f} s away from the moving body" for s in secs.tolist()]
-        return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[flagged], reasons))
+        return with_removed(frame, self.name, flagged, Flag.STATIC, reasons)

@@ -41,7 +41,12 @@ from qtm_live.stitching.associator import HungarianAssociator
 from qtm_live.stitching.deleter import Deleter
 from qtm_live.stitching.feedback import StitchFeedback
 from qtm_live.stitching.initiator import Initiator
-from qtm_live.stitching.predictor import MotionPredictor, NeighbourPredictor, SegmentPredictor, sorted_tracks
+from qtm_live.stitching.predictor import (
+    MotionPredictor,
+    NeighbourPredictor,
+    SegmentPredictor,
+    sorted_tracks,
+)
 from qtm_live.stitching.recent import RecentPositions
 from qtm_live.stitching.store import TrackStore
 from qtm_live.stitching.types import Join, Loss, Track, TrackRevision

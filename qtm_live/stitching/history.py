@@ -10,9 +10,12 @@ number of trajectories alive in a recent window, not by the stream's length.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from qtm_live.frame import Frame
 
 _NO_FRAME = np.iinfo(np.int64).min // 2
 
@@ -167,6 +170,15 @@ class TrajectoryTable:
         # History frames fall strictly from newest to oldest, so once sample j is older than
         # frame_number - j every later one is too: the matches are exactly the leading run.
         return np.add.reduce(self._store["hist_frame"][rows] == frame_number - self._back, axis=1)
+
+
+def with_removed(frame: Frame, stage: str, points: np.ndarray, flag: int, reasons: list[str]) -> Frame:
+    """`frame` with `flag` added to `points` (indices) and the stage's removal report (one
+    reason per point) in `meta["removed"]`: what every cleaning stage returns."""
+    flags = frame.flags.copy()
+    flags[points] |= np.uint16(flag)
+    flags.flags.writeable = False  # a fresh array nobody else holds: the frame need not copy it
+    return frame.evolve(flags=flags, meta_update=removed_meta(frame.meta, stage, frame.ids[points], reasons))
 
 
 def removed_meta(frame_meta: Any, stage: str, ids: np.ndarray, reasons: list[str] | np.ndarray) -> dict:
