@@ -94,23 +94,24 @@ class IncrementalLSTM:
         self.window = max(2, int(self.cfg.window))
         sd = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}
         hid = self.cfg.hidden
+        # sigmoid(z) = 0.5 * tanh(0.5 z) + 0.5 on the i, f, o gates, tanh on g: the 0.5 goes
+        # into those gates' weight and bias columns, so one tanh over all four gates follows
+        # the products. Halving is exact in binary floating point (every product and partial
+        # sum is halved exactly), so these are the bits of 0.5 * (x W + b) and of the gates
+        # computed one by one.
+        self._gate_scale = np.full(4 * hid, 0.5, dtype=np.float32)
+        self._gate_scale[2 * hid : 3 * hid] = 1.0
+        self._gate_shift = np.where(self._gate_scale == 0.5, np.float32(0.5), np.float32(0.0)).astype(np.float32)
         self._w = []
         for layer in range(self.cfg.layers):
-            wi = torch.from_numpy(np.ascontiguousarray(sd[f"lstm.weight_ih_l{layer}"].T))
-            wh = torch.from_numpy(np.ascontiguousarray(sd[f"lstm.weight_hh_l{layer}"].T))
-            b = torch.from_numpy(sd[f"lstm.bias_ih_l{layer}"] + sd[f"lstm.bias_hh_l{layer}"])
-            self._w.append((wi, wh, b))
+            wi = sd[f"lstm.weight_ih_l{layer}"].T * self._gate_scale
+            wh = sd[f"lstm.weight_hh_l{layer}"].T * self._gate_scale
+            b = (sd[f"lstm.bias_ih_l{layer}"] + sd[f"lstm.bias_hh_l{layer}"]) * self._gate_scale
+            self._w.append(tuple(torch.from_numpy(np.ascontiguousarray(v)) for v in (wi, wh, b)))
         self._head = tuple(
             torch.from_numpy(np.ascontiguousarray(a))
             for a in (sd["head.0.weight"].T, sd["head.0.bias"], sd["head.2.weight"].T, sd["head.2.bias"])
         )
-        # sigmoid(z) = 0.5 * tanh(0.5 z) + 0.5 on the i, f, o columns, tanh on g: one scale,
-        # one tanh and one affine map over all four gates (scaling by 0.5 is exact, so these
-        # are the bits of 0.5 * (tanh(0.5 z) + 1) gate by gate, as before)
-        half = np.full(4 * hid, 0.5, dtype=np.float32)
-        half[2 * hid : 3 * hid] = 1.0
-        self._gate_scale = half
-        self._gate_shift = np.where(half == 0.5, np.float32(0.5), np.float32(0.0)).astype(np.float32)
         self.reset()
 
     def reset(self) -> None:
@@ -190,8 +191,7 @@ class IncrementalLSTM:
                     xg = xg.take(xsel, axis=0)
             else:
                 xg = _addmm(b, inp, wi)
-            g = _addmm(torch.from_numpy(xg), hcs[:, :hid], wh)
-            g *= self._gate_scale
+            g = _addmm(torch.from_numpy(xg), hcs[:, :hid], wh)  # gates, i f o already halved
             np.tanh(g, out=g)
             g *= self._gate_scale
             g += self._gate_shift
