@@ -224,17 +224,26 @@ class NeighbourPredictor:
         # the best 1, 2, ... neighbours; keep the model that predicted best (three nearly
         # collinear neighbours, say, give a wild rotation, one gives translation only).
         best = none
+        # frames where the marker and the best 1, 2, ... neighbours are all present (not t0)
+        present_all = np.logical_and.accumulate(np.isfinite(ring[:, ranked, 0]), axis=1)
+        present_all &= np.isfinite(own[:, 0])[:, None]
+        present_all[t0] = False
         for k in range(1, ranked.size + 1):
             nb = ranked[:k]
             src = ring[t0, nb]
-            both = (np.isfinite(own[:, 0]) & np.isfinite(ring[:, nb, 0]).all(1)).nonzero()[0]
-            both = both[both != t0]
+            both = present_all[:, k - 1].nonzero()[0]
             if both.size == 0:
                 break
             pick = both[_spread(both.size, min(self.n_check, both.size))]
-            r, t = rigid_transform_batch(src, ring[pick][:, nb])
-            pred = r @ own[t0] + t
-            err = float(np.sqrt(np.mean(((pred - own[pick]) ** 2).sum(1))))
+            dst = ring[pick[:, None], nb]  # (m, k, 3)
+            if k == 1:
+                # a translation (rigid_transform_batch's identity rotation leaves own[t0] as is)
+                pred = own[t0] + (dst[:, 0] - src[0])
+            else:
+                r, t = rigid_transform_batch(src, dst)
+                pred = r @ own[t0] + t
+            sq = np.add.reduce((pred - own[pick]) ** 2, axis=1)
+            err = float(np.sqrt(np.add.reduce(sq) / sq.size))  # the RMS error (np.mean's arithmetic)
             if err < best[2]:
                 best = (slot_track[nb].copy(), src.copy(), err)
         return best
