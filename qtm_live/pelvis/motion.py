@@ -62,8 +62,9 @@ class PelvisMotion:
         all three pelvis markers measured: the prior for the rotation nobody can see."""
         axes = one_triangle_axes(full[0], full[1], full[2])
         if self._prev_axes is not None and self._prev_axes_t == self.t - 1:
-            rv = _rotvec(axes @ self._prev_axes.T)
-            self.spin = 0.7 * self.spin + 0.3 * rv
+            r0, r1, r2 = _rotvec_floats(axes @ self._prev_axes.T)
+            s0, s1, s2 = self.spin.tolist()  # the running mean in floats: the same arithmetic
+            self.spin = np.array([0.7 * s0 + 0.3 * r0, 0.7 * s1 + 0.3 * r1, 0.7 * s2 + 0.3 * r2])
         self._prev_axes, self._prev_axes_t = axes, self.t
 
     def _store_anchor(self, full: np.ndarray) -> None:
@@ -93,7 +94,7 @@ class PelvisMotion:
                 seen = fin[..., 0] & fin[..., 1] & fin[..., 2]
                 cnt = np.count_nonzero(seen, axis=0)
                 # np.nanstd of d where seen, the same operations without its per-call cost.
-                sd3 = masked_std0(d, np.broadcast_to(seen[..., None], d.shape))
+                sd3 = masked_std0(d, seen[..., None], cnt[:, None])
                 sd = np.maximum(np.maximum(sd3[:, 0], sd3[:, 1]), sd3[:, 2])  # .max(axis=1)
                 rigid = (cnt >= self.cfg.min_common_frames) & (
                     sd < self.cfg.anchor_rigid_sd_mm * self.scale
@@ -275,7 +276,12 @@ class PelvisMotion:
 
 
 def _rotvec(r: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix (small angles in practice).
+    """Rotation vector of a rotation matrix (small angles in practice)."""
+    return np.array(_rotvec_floats(r))
+
+
+def _rotvec_floats(r: np.ndarray) -> tuple[float, float, float]:
+    """`_rotvec` as three floats.
 
     Scalar arithmetic on the nine entries (numpy's per-call cost is most of the time on a 3x3),
     in the order np.trace / np.clip would use; np.arccos and np.sin are kept (numpy's SIMD
@@ -286,11 +292,11 @@ def _rotvec(r: np.ndarray) -> np.ndarray:
     angle = float(np.arccos(c))
     v0, v1, v2 = r21 - r12, r02 - r20, r10 - r01
     if angle < 1e-9:
-        return np.array([0.5 * v0, 0.5 * v1, 0.5 * v2])
+        return 0.5 * v0, 0.5 * v1, 0.5 * v2
     if angle > np.pi - 1e-3:  # a half turn between frames is no motion a body makes
-        return np.zeros(3)
+        return 0.0, 0.0, 0.0
     k = float(angle / (2.0 * np.sin(angle)))
-    return np.array([v0 * k, v1 * k, v2 * k])
+    return v0 * k, v1 * k, v2 * k
 
 
 def _rotmat(rv: np.ndarray) -> np.ndarray:

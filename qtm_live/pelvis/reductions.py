@@ -21,14 +21,17 @@ def masked_mean0(values: np.ndarray, seen: np.ndarray) -> np.ndarray:
         return np.sum(arr, axis=0) / cnt
 
 
-def masked_std0(values: np.ndarray, seen: np.ndarray) -> np.ndarray:
-    """np.nanstd(np.where(seen, values, nan), axis=0); NaN where nothing is seen."""
+def masked_std0(values: np.ndarray, seen: np.ndarray, cnt: np.ndarray | None = None) -> np.ndarray:
+    """np.nanstd(np.where(seen, values, nan), axis=0); NaN where nothing is seen. `seen` may
+    be broadcast against `values` (e.g. (F, m, 1) for (F, m, 3)); `cnt`, the count of seen
+    along axis 0 in the shape that broadcasts against the result, when the caller has it."""
     arr = np.where(seen, values, 0.0)
-    cnt = np.count_nonzero(seen, axis=0)
+    if cnt is None:
+        cnt = np.count_nonzero(np.broadcast_to(seen, values.shape), axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        avg = np.sum(arr, axis=0) / cnt
+        avg = np.add.reduce(arr, axis=0) / cnt
         dev = np.where(seen, arr - avg, 0.0)
-        return np.sqrt(np.sum(dev * dev, axis=0) / cnt)
+        return np.sqrt(np.add.reduce(dev * dev, axis=0) / cnt)
 
 
 # Sums over a last axis of 3 (x, y, z): numpy adds the three in order, (x + y) + z, whatever the

@@ -38,17 +38,22 @@ def _hypothesis_axes(apex: np.ndarray, w1: np.ndarray, w2: np.ndarray) -> np.nda
     One triangle's axes in plain floats (numpy's per-call cost dominates on 3-vectors); the
     second hypothesis swaps the waists, which in IEEE arithmetic negates y (w2 - w1 is exactly
     -(w1 - w2)) and hence z, and leaves x unchanged: the same numbers `triangle_axes` gives on
-    the stacked pair, bit for bit."""
+    the stacked pair, bit for bit. A degenerate triangle (coincident waists, or the apex on
+    the waist line) takes the array version, whose NaN axes fail every test downstream."""
     sx, sy, sz = apex.tolist()
     lx, ly, lz = w1.tolist()
     rx, ry, rz = w2.tolist()
     yx, yy, yz = lx - rx, ly - ry, lz - rz
     n = math.sqrt(yx * yx + yy * yy + yz * yz)
+    if not n > 0.0:
+        return _hypothesis_axes_arrays(apex, w1, w2)
     yx, yy, yz = yx / n, yy / n, yz / n
     fx, fy, fz = 0.5 * (lx + rx) - sx, 0.5 * (ly + ry) - sy, 0.5 * (lz + rz) - sz
     d = fx * yx + fy * yy + fz * yz
     xx, xy, xz = fx - d * yx, fy - d * yy, fz - d * yz
     n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    if not n > 0.0:
+        return _hypothesis_axes_arrays(apex, w1, w2)
     xx, xy, xz = xx / n, xy / n, xz / n
     zx, zy, zz = xy * yz - xz * yy, xz * yx - xx * yz, xx * yy - xy * yx
     return np.array(
@@ -57,6 +62,11 @@ def _hypothesis_axes(apex: np.ndarray, w1: np.ndarray, w2: np.ndarray) -> np.nda
             [[xx, -yx, -zx], [xy, -yy, -zy], [xz, -yz, -zz]],
         ]
     )
+
+
+def _hypothesis_axes_arrays(apex: np.ndarray, w1: np.ndarray, w2: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return triangle_axes(np.stack([apex, apex]), np.stack([w1, w2]), np.stack([w2, w1]))
 
 
 class _TemplateCache:
@@ -68,6 +78,9 @@ class _TemplateCache:
         self.keep = np.array([n != "STOM" for n in ref.template_names], bool)
         self.keep_idx = np.flatnonzero(self.keep)
         self.k = len(ref.template)
+        # Columns of [real | decoy] distances for the decoy test's two sums: the real ones
+        # without STOM, then the decoy's (as many: the same template rows).
+        self.pair_idx = np.concatenate([self.keep_idx, self.k + np.arange(len(self.keep_idx))])
         self.zeros = np.zeros(3)
         self.size: float | None = None
         self.real: np.ndarray | None = None
@@ -100,17 +113,22 @@ def _cache(ref: PelvisReference) -> _TemplateCache:
     return c
 
 
-def _nearest(points: np.ndarray, pred: np.ndarray, cap_mm: float) -> np.ndarray:
-    """(h, k) distance from each predicted template marker to the nearest point, capped.
+def _nearest(
+    points: np.ndarray, pred: np.ndarray, cap_mm: float, exclude: list[int] | None = None
+) -> np.ndarray:
+    """(h, k) distance from each predicted template marker to the nearest point, capped;
+    the points at indices `exclude` are left out (their distances made infinite).
 
-    Squared distances summed per coordinate (x, then y, then z: the order numpy's sum over a
-    last axis of 3 uses, so the same numbers) rather than as a reduction over that axis, whose
-    inner loop of 3 costs per element (h * k * n of them) more than the arithmetic."""
-    sq = None
-    for c in range(3):
-        d = pred[:, :, None, c] - points[None, None, :, c]
-        sq = d * d if sq is None else sq + d * d
-    return np.minimum(np.sqrt(np.min(sq, axis=2)), cap_mm)
+    Squared distances summed over the coordinate planes (x, then y, then z: the order numpy's
+    sum over a last axis of 3 uses, so the same numbers) rather than by a reduction over that
+    axis, and with the points along the innermost axis: numpy's loops over an innermost axis
+    of 3 cost per element (h * k * n of them) more than the arithmetic."""
+    diff = pred.transpose(2, 0, 1)[..., None] - np.ascontiguousarray(points.T)[:, None, None, :]
+    diff *= diff  # (3, h, k, n)
+    sq = diff[0] + diff[1] + diff[2]
+    if exclude:
+        sq[:, :, exclude] = np.inf
+    return np.minimum(np.sqrt(np.minimum.reduce(sq, axis=2)), cap_mm)
 
 
 def body_fit_scores(
@@ -134,6 +152,7 @@ def body_fit(
     ref: PelvisReference,
     cap_mm: float,
     size: float = 1.0,
+    exclude: list[int] | None = None,
 ) -> tuple[float, float, float, np.ndarray | None]:
     """How well (spine, waist 1, waist 2) explains the other points: (evidence, best score,
     decoy margin), computed together because the tracker asks for all three and they share the
@@ -148,13 +167,14 @@ def body_fit(
     `points` are the other usable points of the frame (pelvis excluded); `size` scales the
     template to the subject. Also returns the (2, 3, 3) body axes of the hypotheses W1-left and
     W1-right it made (`body_axes` of each, bit for bit; None when there are no other points),
-    which `travel_from_axes` reuses.
+    which `travel_from_axes` reuses. `exclude`: indices into `points` to leave out (the
+    triangle's own points, when `points` are all of the frame's: no copy without them).
 
     Per frame this runs every other frame of a tracked pelvis, so it is written for few numpy
     calls: the real hypotheses' predicted markers are made once (the decoy test's real score
     is the same distances without STOM), and the real and decoy predictions share one nearest
     point search."""
-    if len(points) == 0:
+    if len(points) == (len(set(exclude)) if exclude else 0):
         return 0.0, cap_mm, -np.inf, None
     c = _cache(ref)
     centre = (s + w1 + w2) / 3.0
@@ -170,19 +190,31 @@ def body_fit(
     pred = centre + np.einsum("kj,hij->hki", real_t, axes)
     if with_decoy:
         pred_decoy = centre + np.einsum("kj,hij->hki", decoy_t, raw @ ref.decoy_tilt.T)
-        d = _nearest(points, np.concatenate([pred, pred_decoy], axis=1), cap_mm)
-        real_d, decoy_d = d[:, : c.k], d[:, c.k :]
+        d = _nearest(points, np.concatenate([pred, pred_decoy], axis=1), cap_mm, exclude)
+        real_d = d[:, : c.k]
     else:
-        real_d = _nearest(points, pred, cap_mm)
+        real_d = _nearest(points, pred, cap_mm, exclude)
     if c.k:
-        sc = mean_last(real_d)
-        evidence, best = float(sc[1] - sc[0]), float(sc.min())
+        sc0, sc1 = mean_last(real_d).tolist()
+        evidence, best = sc1 - sc0, _min2(sc0, sc1)
     else:
         evidence, best = 0.0, cap_mm
     if not with_decoy:
         return evidence, best, -np.inf, axes
-    real = mean_last(real_d[:, c.keep_idx]).min()
-    return evidence, best, float(real - mean_last(decoy_d).min()), axes
+    # Mean over the template rows without STOM, real and decoy: one reduction over a (2, 2, m)
+    # view, each row summed in order as the two (2, m) means would be.
+    m = len(c.keep_idx)
+    (r0, d0), (r1, d1) = mean_last(d[:, c.pair_idx].reshape(2, 2, m)).tolist()
+    return evidence, best, _min2(r0, r1) - _min2(d0, d1), axes
+
+
+def _min2(a: float, b: float) -> float:
+    """min(a, b) as np.min takes it: NaN if either is NaN (a degenerate triangle)."""
+    if a <= b:
+        return a
+    if b < a:
+        return b
+    return a if math.isnan(a) else b
 
 
 def labelled_evidence(

@@ -155,9 +155,14 @@ class PelvisTracker:
         slot_of = self.window.slot_of
         return [slot_of[k] for k in self.keys.tolist() if k >= 0 and k in slot_of]
 
-    def _learn_lengths(self, full: np.ndarray) -> None:
-        a, b, c = full
-        d = (_norm(a - b), _norm(a - c), _norm(b - c))
+    def _learn_lengths(self, full: np.ndarray, sides: list[float] | None = None) -> None:
+        """Running mean of the triangle's side lengths; `sides`: those lengths when the caller
+        has them already."""
+        if sides is None:
+            a, b, c = full
+            d = (_norm(a - b), _norm(a - c), _norm(b - c))
+        else:
+            d = tuple(sides)
         if self.lengths is None:
             self.lengths = np.array(d)
         else:  # the running mean in floats: the same arithmetic as on the arrays
@@ -181,7 +186,8 @@ class PelvisTracker:
             self.banned = {k: u for k, u in self.banned.items() if u >= self.t}
         slots = self.window.push(keys, pos)
         pos64 = pos.astype(np.float64)
-        index_of = {k: i for i, k in enumerate(keys.tolist())}
+        kl = keys.tolist()
+        index_of = dict(zip(kl, range(len(kl))))  # a repeated key maps to its last index
         points = [-1, -1, -1]
         if self.has_identity:
             points = self._follow(index_of, pos64)
@@ -213,13 +219,16 @@ class PelvisTracker:
                 meas[i], points[i] = None, -1
                 self._drop(i)
         vis = [i for i in range(3) if meas[i] is not None]
+        sides: list[float] = []  # the pair lengths checked, (0, 1), (0, 2), (1, 2) when all seen
         for a in vis:
             for b in vis:
+                if a < b and meas[a] is not None and meas[b] is not None:
+                    sides.append(_norm(meas[a] - meas[b]))
                 if (
                     a < b
                     and meas[a] is not None
                     and meas[b] is not None
-                    and not self._len_check(a, b, _norm(meas[a] - meas[b]), strict=False)
+                    and not self._len_check(a, b, sides[-1], strict=False)
                 ):
                     # Drop the one farther from where it was expected (a point on probation first).
                     da, db = _norm(meas[a] - est[a]), _norm(meas[b] - est[b])
@@ -229,7 +238,7 @@ class PelvisTracker:
         # Points on probation shape the estimate (a ghost is at most a couple of cm off) but are
         # neither reported nor labelled until they have kept the triangle's lengths long enough.
         pending = [-1, -1, -1]
-        for i in np.flatnonzero(self.probation).tolist():
+        for i in [i for i, p in enumerate(self.probation.tolist()) if p]:
             if points[i] >= 0:
                 self.probation[i] += 1
                 if self.probation[i] > self.cfg.probation_frames:
@@ -241,7 +250,9 @@ class PelvisTracker:
         learn = max(pending) < 0
         self.est = self.motion.predict(self.t, self.est, meas, self._pelvis_slots(), learn)
         if learn and all(m is not None for m in meas):
-            self._learn_lengths(self.est)
+            # The three measured: est holds them as measured, so its side lengths are the ones
+            # just checked (the same subtraction and norm of the same numbers).
+            self._learn_lengths(self.est, sides if len(sides) == 3 else None)
         # Re-acquire missing markers at their predicted positions.
         taken = {p for p in points + pending if p >= 0}
         for i in range(3):
@@ -284,7 +295,7 @@ class PelvisTracker:
                 self.seen_t[i] = self.t
         if all(p >= 0 for p in points):
             self.last_full, self.last_full_t = self.est.copy(), self.t
-        if self.t - int(self.seen_t.max()) > self.cfg.forget_frames:
+        if self.t - max(self.seen_t.tolist()) > self.cfg.forget_frames:
             self.has_identity = False
         return points
 
@@ -327,12 +338,10 @@ class PelvisTracker:
         """Whether (spine, waist 1, waist 2) at these frame indices fits a body: the template gate
         and the STOM decoy test. Returns (ok, side evidence mm, template score, decoy margin);
         the hypotheses' body axes are kept in `_fit_axes` for the travel evidence."""
-        others = np.ones(len(pos), bool)
-        others[idx] = False
         s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
         cap = self.cfg.template_cap_mm * self.ref.scale * size
         delta, score, decoy, self._fit_axes = side.body_fit(
-            pos[others], s_, w1, w2, self.ref, cap, size
+            pos, s_, w1, w2, self.ref, cap, size, exclude=idx
         )
         ok = (
             score <= self.cfg.template_gate_mm * self.ref.scale * size
