@@ -129,12 +129,6 @@ def _own_scaling(mean: tuple[float, ...], scale: tuple[float, ...]) -> tuple[np.
     return np.asarray(mean, dtype=np.float32), np.asarray(scale, dtype=np.float32)
 
 
-def _rel_norm(v: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """|v_j - v_i| for the neighbours j = idx[i] of every i: (n, m)."""
-    d = v[idx] - v[:, None, :]
-    return np.sqrt(np.einsum("ijk,ijk->ij", d, d))
-
-
 class KinematicsTracker:
     """Causal per-track velocity and acceleration by finite differences (the stage feeds world
     positions: the magnitudes of relative velocity and acceleration do not depend on the frame).
