@@ -87,16 +87,16 @@ class CleanMotion(Stage):
         # strictly, so the samples between are there too).
         back = self._need - 1
         have = t["hist_frame"][rows][:, back] == n_now - back
-        inst[~have] = 0.0
-        sums = t["sums"]
-        counts = t["counts"]
-        sums[rows] += inst
-        counts[rows] += have
-        cnt = counts[rows]
-        means = sums[rows] / np.maximum(cnt, 1)
+        inst *= have  # (finite: the NaNs were zeroed above)
+        total = t["sums"][rows] + inst
+        t["sums"][rows] = total
+        cnt = t["counts"][rows] + have
+        t["counts"][rows] = cnt
+        means = total / np.maximum(cnt, 1)
         means[cnt == 0] = np.nan
         young = t["count"][rows] < self._fill_frames
-        eligible = young & ~t["abnormal"][rows]
+        bad = t["abnormal"][rows]
+        eligible = young & ~bad
         # A trajectory is flagged only above the floors: test the profile only when one is.
         if np.count_nonzero(eligible) and np.count_nonzero(means[eligible] > self._floors):
             newly, why = self._abnormal(means, ~young)
@@ -104,7 +104,7 @@ class CleanMotion(Stage):
             if np.count_nonzero(newly):
                 t["abnormal"][rows[newly]] = True
                 t["why"][rows[newly]] = why[newly]
-        bad = t["abnormal"][rows]
+                bad = bad | newly
         if not np.count_nonzero(bad):
             return frame
         flagged = idx[bad]
@@ -121,10 +121,11 @@ class CleanMotion(Stage):
         base = valid & established[:, None]
         # (count_nonzero and add.reduce: ndarray.sum/any go through a Python wrapper that
         # costs more than the arithmetic on these few dozen values)
-        profile = np.where((np.count_nonzero(base, axis=0) >= p.min_population)[None, :], base, valid)
+        # counts per column by adding the booleans (count_nonzero with an axis is Python code)
+        profile = np.where((np.add.reduce(base, axis=0) >= p.min_population)[None, :], base, valid)
         for _ in range(p.max_iter):
             rest = profile & ~flagged
-            cnt = np.count_nonzero(rest, axis=0)
+            cnt = np.add.reduce(rest, axis=0)
             if not np.count_nonzero(cnt >= p.min_population):
                 break
             c = np.maximum(cnt, 1)
@@ -138,5 +139,5 @@ class CleanMotion(Stage):
             if not np.count_nonzero(new & profile):
                 break  # the profile lost no member: the next round would find the same limits
         out = np.logical_or.reduce(flagged, axis=1)
-        why = np.where(out, np.argmax(flagged, axis=1), -1).astype(np.int8)
+        why = np.where(out, flagged.argmax(axis=1), -1).astype(np.int8)
         return out, why
