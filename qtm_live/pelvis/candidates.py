@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qtm_live.pelvis.reference import PelvisReference
+from qtm_live.pelvis.reductions import dist3, dot3, masked_mean0, masked_std0, norm3
+from qtm_live.pelvis.reference import PelvisReference, cross3
 from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.window import PointWindow
 
@@ -53,8 +54,9 @@ def _angles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Interior angles (..., 3) in degrees at a, b, c."""
 
     def ang(p, q, r):
+        # Sums over x, y, z written out (reductions: the same numbers as np.sum / norm).
         u, v = q - p, r - p
-        cos = np.sum(u * v, -1) / (np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1) + 1e-9)
+        cos = dot3(u, v) / (norm3(u) * norm3(v) + 1e-9)
         return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
     return np.stack([ang(a, b, c), ang(b, c, a), ang(c, a, b)], axis=-1)
@@ -85,7 +87,7 @@ def find_triangles(
         return []
     hist = window.ordered(slots).astype(np.float64)  # (F, n, 3)
     cur = hist[-1]
-    d_now = np.linalg.norm(cur[:, None, :] - cur[None, :, :], axis=-1)
+    d_now = dist3(cur[:, None, :], cur[None, :, :])  # = np.linalg.norm(..., axis=-1)
     sw, ww = ref.d_spine_waist, ref.d_waists
     k_lo, k_hi = size_range
     lo_sw = min(ref.d_spine_left, ref.d_spine_right) * k_lo - tol.side_mm
@@ -97,11 +99,11 @@ def find_triangles(
     if len(ii) < 3:
         return []
     # Rigidity of the plausible pairs over the window.
-    dd = np.linalg.norm(hist[:, ii] - hist[:, jj], axis=-1)  # (F, m)
+    dd = dist3(hist[:, ii], hist[:, jj])  # (F, m)
     seen = np.isfinite(dd)
     cnt = seen.sum(axis=0)
-    with np.errstate(invalid="ignore"):
-        sd = np.nanstd(np.where(seen, dd, np.nan), axis=0) if dd.size else np.zeros(0)
+    # np.nanstd over the frames seen, by its own operations (`reductions`: same numbers).
+    sd = masked_std0(dd, seen) if dd.size else np.zeros(0)
     rigid = (cnt >= need) & (sd < tol.sd_distance_mm)
     if rigid.sum() < 3:
         return []
@@ -123,7 +125,7 @@ def find_triangles(
     n_common = both.sum(axis=0)
     ok = n_common >= need
     # Non-collinear in the current frame (area against the longest side squared).
-    area2 = np.linalg.norm(np.cross(pb[-1] - pa[-1], pc[-1] - pa[-1]), axis=-1)
+    area2 = norm3(cross3(pb[-1] - pa[-1], pc[-1] - pa[-1]))  # np.cross's products, in order
     ok &= area2 > 0.05 * np.maximum(d_now[A, B], d_now[A, C]) ** 2
     if not ok.any():
         return []
@@ -131,14 +133,14 @@ def find_triangles(
     n_common = n_common[ok]
     ang = _angles(pa, pb, pc)  # (F, T, 3) at A, B, C
     ang = np.where(both[..., None], ang, np.nan)
-    with np.errstate(invalid="ignore"):
-        ang_mean = np.nanmean(ang, axis=0)
-        ang_sd = np.nanstd(ang, axis=0)
+    ang_seen = ~np.isnan(ang)  # what np.nanmean / np.nanstd would keep
+    ang_mean = masked_mean0(ang, ang_seen)
+    ang_sd = masked_std0(ang, ang_seen)
 
     # Side lengths (window means): opposite A is BC, etc.
     def mean_len(p, q):
-        d = np.where(both, np.linalg.norm(p - q, axis=-1), np.nan)
-        return np.nanmean(d, axis=0)
+        d = np.where(both, dist3(p, q), np.nan)
+        return masked_mean0(d, ~np.isnan(d))
 
     l_bc, l_ac, l_ab = mean_len(pb, pc), mean_len(pa, pc), mean_len(pa, pb)
     verts = np.stack([A, B, C], axis=1)  # (T, 3) indices into slots

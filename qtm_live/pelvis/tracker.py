@@ -88,6 +88,24 @@ class TrackerConfig:
     fast_template_mm: float = 70.0
 
 
+class _AxisVerdict:
+    """Whether a candidate passes the majority-axis checks, worked out on first use (they cost
+    about 0.1 ms a candidate, and a search completing a tracked pelvis asks for few of them)."""
+
+    __slots__ = ("_ok", "_tracker", "_tri")
+
+    def __init__(self, tracker: PelvisTracker, tri: Triangle) -> None:
+        self._tracker, self._tri, self._ok = tracker, tri, None
+
+    def __bool__(self) -> bool:
+        if self._ok is None:
+            t = self._tracker
+            self._ok = majority_axis_ok(t.window, self._tri, t.tol, t.cfg.majority_axis_max_points)[
+                0
+            ]
+        return bool(self._ok)
+
+
 @dataclass
 class PelvisResult:
     """What the tracker says about the newest frame."""
@@ -349,9 +367,11 @@ class PelvisTracker:
         )
         return ok, delta, score, decoy
 
-    def _candidates(self, slots: np.ndarray) -> list[tuple[Triangle, bool]]:
+    def _candidates(self, slots: np.ndarray) -> list[tuple[Triangle, _AxisVerdict | bool]]:
         """Triangles passing algorithm 4, each with whether it passed the majority-axis checks
-        of algorithm 5 (True when those are switched off)."""
+        of algorithm 5 (True when those are switched off). The verdict is worked out when first
+        asked (`_fits` asks only for a candidate that fits a body): the window does not change
+        during a search, so it is the verdict the checks give at any point of it."""
         tris = find_triangles(
             self.window,
             slots[slots >= 0],
@@ -363,23 +383,25 @@ class PelvisTracker:
         )
         if not self.cfg.use_majority_axis:
             return [(t, True) for t in tris]
-        return [
-            (t, majority_axis_ok(self.window, t, self.tol, self.cfg.majority_axis_max_points)[0])
-            for t in tris
-        ]
+        return [(t, _AxisVerdict(self, t)) for t in tris]
 
     def _fits(
-        self, pos: np.ndarray, idx: list[int], size: float, axis_ok: bool, fast: bool = False
+        self,
+        pos: np.ndarray,
+        idx: list[int],
+        size: float,
+        axis_ok: _AxisVerdict | bool,
+        fast: bool = False,
     ) -> tuple[bool, float, float]:
         """The body test of a candidate: the template gate and decoy test, and the majority-axis
         verdict, which a body template fitting closely overrides (the thesis's axis rules assume
         its actions: arms overhead in a glide shift the centroid past 14.5 cm). A fast candidate
         (short history) must also fit the body template closely: its rigidity is barely tested."""
         ok, delta, score, _ = self._body_fit(pos, idx, size)
-        if ok and not axis_ok:
+        if ok and not bool(axis_ok):
             ok = score <= self.cfg.template_strong_mm * self.ref.scale * size
         if ok and fast:  # the majority axis must agree too: no template override
-            ok = axis_ok and score <= self.cfg.fast_template_mm * self.ref.scale * size
+            ok = bool(axis_ok) and score <= self.cfg.fast_template_mm * self.ref.scale * size
         return ok, delta, score
 
     def _search(self, slots, pos, keys, points, measured, labels, label_index) -> list[int]:
