@@ -186,6 +186,9 @@ def procrustes_fill(
         hp = pos[[where[m] for m in have]].astype(np.float64)
         for m in missing:
             best, best_res = -1, tol_mm
+            # the reference side of the fit is the same for every candidate: centred once
+            ref = reference[have + [m]]
+            rc = ref - ref.mean(0)
             for c in np.flatnonzero(free):
                 p = pos[c].astype(np.float64)
                 if any(
@@ -193,9 +196,8 @@ def procrustes_fill(
                     for a in have
                 ):
                     continue
-                ref = reference[have + [m]]
                 obs = np.vstack([hp, p[None]])
-                rc, oc = ref - ref.mean(0), obs - obs.mean(0)
+                oc = obs - obs.mean(0)
                 r, _ = orthogonal_procrustes(rc, oc)
                 res = float(np.max(np.linalg.norm(rc @ r - oc, axis=1)))
                 if res < best_res:

@@ -186,7 +186,9 @@ class LabelLstm(Stage):
                     ppos = frame.positions[pts]
                 if ppos is not None:
                     # three points as Python floats: body_frame does its 3-vector math on them
-                    spine, lw, rw = np.asarray(ppos, dtype=np.float64).reshape(3, 3).tolist()
+                    if not (isinstance(ppos, np.ndarray) and ppos.shape == (3, 3)):
+                        ppos = np.asarray(ppos, dtype=np.float64).reshape(3, 3)
+                    spine, lw, rw = ppos.tolist()  # float32 or float64 entries: exact as floats
                     cand = body_frame(spine, lw, rw)
                     # the sum is finite exactly when every entry is (entries are bounded
                     # rotations and translations in mm, far from overflow)
