@@ -302,3 +302,49 @@ def test_rotvec_is_the_rotation_of_the_matrix():
         assert np.allclose(_rotvec(_rotmat(np.array(rv))), rv, atol=1e-9)
     assert np.array_equal(_rotvec(_rotmat(np.array([np.pi, 0.0, 0.0]))), np.zeros(3))
     assert np.isnan(_rotvec(np.full((3, 3), np.nan))).all()
+
+
+def test_coordinate_sums_equal_numpy_reductions_bitwise():
+    from qtm_live.pelvis.reductions import dist3, dot3, mean_last, norm3
+
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(0.0, 700.0, (2, 40, 6, 3))
+    assert np.array_equal(norm3(a), np.linalg.norm(a, axis=-1))
+    assert np.array_equal(dist3(a, b[:1]), np.linalg.norm(a - b[:1], axis=-1))
+    assert np.array_equal(dot3(a, b), np.sum(a * b, axis=-1))
+    assert np.array_equal(mean_last(a[..., 0]), a[..., 0].mean(axis=-1))
+
+
+def _body_fit_reference(points, s, w1, w2, ref, cap_mm, size=1.0):
+    """The template and decoy scores written the direct way (three scorings, reductions over
+    the coordinate axis): what side.body_fit_scores computes with fewer numpy calls."""
+    from qtm_live.pelvis.reference import triangle_axes
+
+    def scores(tilt, offset, template):
+        raw = triangle_axes(np.stack([s, s]), np.stack([w1, w2]), np.stack([w2, w1]))
+        pred = centre + np.einsum("kj,hij->hki", template - offset, raw @ tilt.T)
+        diff = pred[:, :, None, :] - points[None, None, :, :]
+        d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=2))
+        return np.minimum(d, cap_mm).mean(axis=1)
+
+    centre = (s + w1 + w2) / 3.0
+    sc = scores(ref.tilt, np.zeros(3), ref.template * size)
+    keep = np.array([n != "STOM" for n in ref.template_names])
+    real = scores(ref.tilt, np.zeros(3), ref.template[keep] * size).min()
+    decoy = scores(ref.decoy_tilt, ref.decoy_offset * size, ref.template[keep] * size).min()
+    return float(sc[1] - sc[0]), float(sc.min()), float(real - decoy)
+
+
+def test_body_fit_scores_equal_the_direct_computation_bitwise():
+    rng = np.random.default_rng(6)
+    for k in range(300):
+        pts = rng.normal(0.0, 500.0, (int(rng.integers(1, 50)), 3)) + rng.normal(0, 2000, 3)
+        s, w1, w2 = (pts[0] + rng.normal(0.0, 150.0, 3) for _ in range(3))
+        size = 1.0 if k % 2 else float(rng.uniform(0.85, 1.15))
+        got = side.body_fit_scores(pts, s, w1, w2, REF, 120.0 * size, size)
+        assert got == _body_fit_reference(pts, s, w1, w2, REF, 120.0 * size, size)
+    # The tracker's form (all points, the triangle's own left out) gives the same numbers.
+    pts = rng.normal(0.0, 500.0, (30, 3))
+    full = side.body_fit(pts, pts[3], pts[7], pts[9], REF, 120.0, 1.0, exclude=[3, 7, 9])
+    rest = np.delete(pts, [3, 7, 9], axis=0)
+    assert full[:3] == side.body_fit_scores(rest, pts[3], pts[7], pts[9], REF, 120.0, 1.0)

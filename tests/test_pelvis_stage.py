@@ -282,3 +282,23 @@ def test_a_flickering_ghost_beside_a_hidden_waist_is_not_taken_for_it():
     outs = run(PelvisStage(context=StageContext(markerset=MS)), frames)
     assert all(outs[t].meta["pelvis"]["points"][2] == -1 for t in range(40, 90))
     assert all(roles_of(outs[t], truth[t])[:2] == [S, L] for t in range(40, 90))
+
+
+def test_anchor_made_when_read_equals_anchor_made_when_stored():
+    """The carry anchor is stored on every full frame but made only when a hidden marker needs
+    it: making it on every frame (as it used to be) gives the same outputs and anchor."""
+    frames, _ = body_stream(90, hide=(L, S), hide_from=40, hide_to=70)
+    lazy = PelvisStage(context=StageContext(markerset=MS))
+    eager = PelvisStage(context=StageContext(markerset=MS))
+    carried = 0
+    for f in frames:
+        a, b = lazy.step(f), eager.step(f)
+        eager.tracker.motion.anchor  # noqa: B018 - made at once, on the frame it is stored
+        pa, pb = a.meta["pelvis"], b.meta["pelvis"]
+        assert pa["points"] == pb["points"] and pa["state"] == pb["state"]
+        assert np.array_equal(pa["positions"], pb["positions"])
+        carried += pa["measured"] == 1 and pa["state"] == "found"
+    assert carried >= 20  # the anchor was read: one pelvis marker seen for 30 frames
+    ma, mb = lazy.tracker.motion, eager.tracker.motion
+    for x, y in zip(ma.anchor, mb.anchor):
+        assert np.array_equal(x, y)
