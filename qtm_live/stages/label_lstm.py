@@ -316,6 +316,10 @@ class LabelLstm(Stage):
             flags = frame.flags.copy()
             flags[not_marker] |= np.uint16(Flag.NOT_A_MARKER)
             out["flags"] = flags
+        for a in out.values():
+            # fresh arrays nothing else holds: handed over read-only, so the frame takes them
+            # as they are instead of copying them to freeze them
+            a.flags.writeable = False
         return frame.evolve(**out, meta_update=meta)
 
     def _forget(self) -> None:
