@@ -9,10 +9,19 @@ A label change on a track is reported as a `Revision` in `frame.meta["revisions"
 Alignment, in order of preference: the pelvis body frame of the pelvis stage's
 `meta["pelvis"]["positions"]` (measured or carried SPINE / LWAIST / RWAIST; else the points it
 pins, `meta["pelvis"]["points"]`): the frame the network was trained in; else `meta["transform"]`
-from the align stage, else the last frame's transform, else a translation to the centroid of
-the usable points. Until a first pelvis or transform arrives the network is not stepped
-(features in an unaligned frame would only pollute the tracks' evidence): points stay
-unlabelled, as in the offline method, which needs its pelvis detection before labelling.
+from the align stage, else the last frame's transform. Until a first pelvis or transform
+arrives the network is not stepped (features in an unaligned frame would only pollute the
+tracks' evidence; `alignment_source` says "centroid"): points stay unlabelled, as in the
+offline method, which needs its pelvis detection before labelling.
+
+Cost (the stage runs on the latency path every frame, on tens of points): the work is a few
+hundred numpy calls on small arrays, about 1-2 us each, plus the LSTM's matrix products.
+The step therefore avoids calls rather than arithmetic: a frame whose points are all usable
+skips the gathers into the usable subset, the rigid check and the Procrustes fill return
+early when nothing needs them, 3-vector math is plain Python, and outputs are handed to the
+frame read-only so it does not copy them. Every such change keeps the labels, flags and
+confidences bit for bit (checked frame by frame against the previous implementation on the
+synthetic takes in tests/data and a calibrated gait take).
 
 Track identity: `frame.track_ids` where known (stitched), else the source trajectory id.
 The checkpoint: `context.extras["checkpoint"]` (a path or a loaded Checkpoint), else the
