@@ -92,7 +92,7 @@ class PelvisMotion:
                 d = dist3(hist[:, 3:, None, :], hist[:, None, :3, :])  # (F, m, 3)
                 fin = np.isfinite(d)
                 seen = fin[..., 0] & fin[..., 1] & fin[..., 2]
-                cnt = np.count_nonzero(seen, axis=0)
+                cnt = np.add.reduce(seen, axis=0)
                 # np.nanstd of d where seen, the same operations without its per-call cost.
                 sd3 = masked_std0(d, seen[..., None], cnt[:, None])
                 sd = np.maximum(np.maximum(sd3[:, 0], sd3[:, 1]), sd3[:, 2])  # .max(axis=1)

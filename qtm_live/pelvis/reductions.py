@@ -16,7 +16,7 @@ import numpy as np
 def masked_mean0(values: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """np.nanmean(np.where(seen, values, nan), axis=0); NaN where nothing is seen."""
     arr = np.where(seen, values, 0.0)
-    cnt = np.count_nonzero(seen, axis=0)
+    cnt = np.add.reduce(seen, axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.sum(arr, axis=0) / cnt
 
@@ -27,7 +27,7 @@ def masked_std0(values: np.ndarray, seen: np.ndarray, cnt: np.ndarray | None = N
     along axis 0 in the shape that broadcasts against the result, when the caller has it."""
     arr = np.where(seen, values, 0.0)
     if cnt is None:
-        cnt = np.count_nonzero(np.broadcast_to(seen, values.shape), axis=0)
+        cnt = np.add.reduce(np.broadcast_to(seen, values.shape), axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         avg = np.add.reduce(arr, axis=0) / cnt
         dev = np.where(seen, arr - avg, 0.0)
