@@ -73,6 +73,21 @@ def test_training_learns_and_is_deterministic_under_a_seed():
         assert torch.equal(v, b.net.state_dict()[k])
 
 
+def _assert_matches_full_run(net, x, births, keys, out, t: int, w: int) -> None:
+    """Each track's incremental output at step t equals the network run on its frames since
+    the restart of the state it is read from (the older of the two staggered states)."""
+    half = w // 2
+    for j, k in enumerate(np.asarray(keys).tolist()):
+        a = t - births[k]
+        age0 = a % w
+        age1 = (a - half) % w if a >= half else -1
+        start = a - max(age0, age1)
+        with torch.no_grad():
+            logits, _ = net(x[k][:, births[k] + start : t + 1])
+        ref = torch.softmax(logits[0, -1], dim=-1).numpy()
+        np.testing.assert_allclose(out[j], ref, atol=1e-5, err_msg=f"track {k} step {t}")
+
+
 def test_staggered_states_equal_the_window_since_their_restart():
     """Over several windows, with tracks of different ages stepped together (some younger than
     half a window, whose second state is not stepped), each output equals running the network
@@ -85,19 +100,10 @@ def test_staggered_states_equal_the_window_since_their_restart():
     t_len = 30
     x = {k: torch.randn(1, t_len, 4) for k in births}
     inc = IncrementalLSTM(net)
-    half = w // 2
     for t in range(t_len):
         keys = np.array([k for k, b in births.items() if t >= b])
         out = inc.step(keys, np.concatenate([x[k][0, t : t + 1].numpy() for k in keys]))
-        for j, k in enumerate(keys):
-            a = t - births[k]
-            age0 = a % w
-            age1 = (a - half) % w if a >= half else -1
-            start = a - max(age0, age1)
-            with torch.no_grad():
-                logits, _ = net(x[k][:, births[k] + start : t + 1])
-            ref = torch.softmax(logits[0, -1], dim=-1).numpy()
-            np.testing.assert_allclose(out[j], ref, atol=1e-5, err_msg=f"track {k} step {t}")
+        _assert_matches_full_run(net, x, births, keys, out, t, w)
 
 
 def test_state_rows_survive_growth_and_are_clean_after_reuse():
@@ -113,19 +119,10 @@ def test_state_rows_survive_growth_and_are_clean_after_reuse():
     births.update({k: 9 for k in range(100, 120)})  # newcomers after 20 tracks are forgotten
     x = {k: torch.randn(1, t_len, 3) for k in births}
     inc = IncrementalLSTM(net)
-    half = w // 2
     for t in range(t_len):
         if t == 8:
             inc.forget(list(range(20)))
         keys = np.array([k for k, b in births.items() if t >= b and not (k < 20 and t >= 8)])
         out = inc.step(keys, np.concatenate([x[k][0, t : t + 1].numpy() for k in keys]))
-        for j, k in enumerate(keys.tolist()):
-            a = t - births[k]
-            age0 = a % w
-            age1 = (a - half) % w if a >= half else -1
-            start = a - max(age0, age1)
-            with torch.no_grad():
-                logits, _ = net(x[k][:, births[k] + start : t + 1])
-            ref = torch.softmax(logits[0, -1], dim=-1).numpy()
-            np.testing.assert_allclose(out[j], ref, atol=1e-5, err_msg=f"track {k} step {t}")
+        _assert_matches_full_run(net, x, births, keys, out, t, w)
     assert inc.slots.capacity > 64
