@@ -18,6 +18,7 @@ Cost: the label_lstm stage alone per frame on a 100 Hz stream with 21 markers + 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -187,6 +188,7 @@ def main() -> int:
     ap.add_argument("--no-ablations", action="store_true")
     ap.add_argument("--skip-heldout", action="store_true")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", help="write the figures here (per-take accuracy, time to a first correct label)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     ms = load_markerset()
@@ -217,7 +219,7 @@ def main() -> int:
                 res_r.append(r)
         return res_h, res_r
 
-    run_set("full pipeline, 5-input" if ckpt.cfg.five_input else "full pipeline, 3-input", ckpt)
+    main_h, main_r = run_set("full pipeline, 5-input" if ckpt.cfg.five_input else "full pipeline, 3-input", ckpt)
     if not args.no_ablations:
         run_set("ablation: without the extraneous-marker stage (clean_static)", ckpt, extraneous=False, real=False)
         run_set("ablation: without calibration", ckpt, calibrated=False, heldout=False)
@@ -226,7 +228,17 @@ def main() -> int:
     t_c = time.perf_counter()
     print("\n" + cost(ms, ckpt, 6.0 if args.quick else 10.0) + f"  ({time.perf_counter() - t_c:.0f} s)")
     print(f"bench_labeller: {'quick' if args.quick else 'full'} mode, {time.perf_counter() - t_start:.0f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(figures(main_h + main_r), indent=1))
     return 0
+
+
+def figures(results: list[dict]) -> dict:
+    """The main run's figures for the benchmark report (its accuracy and time-to-label plots)."""
+    per_take = {r["name"]: {"mean_frame_accuracy": r["scores"].mean_frame_accuracy, "f1": r["scores"].f1,
+                            "frames_per_s": r["fps"]} for r in results}
+    ttl = [x for r in results for x in r["scores"].frames_to_first_correct]
+    return {"per_take": per_take, "time_to_label_frames": ttl}
 
 
 if __name__ == "__main__":

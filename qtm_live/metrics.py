@@ -104,6 +104,9 @@ class Scores(_FromCounts):
     label_changes: int
     label_drops: int
     per_label: tuple[LabelScores, ...] = field(default=())
+    # per marker tracklet labelled correctly at some point: frames from its first appearance
+    # to its first correct label, ascending (the distribution behind the median and p95)
+    frames_to_first_correct: tuple[float, ...] = field(default=())
 
     @property
     def accuracy(self) -> float:
@@ -290,6 +293,7 @@ def score(
         label_changes=changes,
         label_drops=drops,
         per_label=per_label,
+        frames_to_first_correct=tuple(np.sort(latencies).tolist()),
     )
 
 

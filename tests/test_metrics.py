@@ -141,6 +141,7 @@ def test_time_to_first_correct_counts_frame_indices_not_samples():
     )
     assert s.frames_to_first_correct_median == pytest.approx(1.0)
     assert s.frames_to_first_correct_p95 == pytest.approx(13.6)
+    assert s.frames_to_first_correct == (0.0, 1.0, 15.0)  # the distribution itself, ascending
     # B then A on p0 is one label change (the unlabelled sample before does not count).
     assert s.label_changes == 1
 

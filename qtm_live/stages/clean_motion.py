@@ -73,9 +73,9 @@ class CleanMotion(Stage):
         if idx.size == 0:
             return frame
         t = self.table
-        rows = t.update(n_now, frame.ids[idx], frame.positions[idx])
+        rows = t.update(n_now, frame.ids[idx], frame.positions.take(idx, axis=0))
         s = self._stride
-        h = t["hist"][rows][:, :: s].astype(np.float64)  # samples s frames apart, newest first
+        h = t["hist"].take(rows, axis=0)[:, :: s].astype(np.float64)  # samples s frames apart, newest first
         # Velocity, acceleration, jerk as finite differences of the newest consecutive
         # samples, all three in one matmul.
         # Missing samples -> 0 so that a NaN 4th sample does not spoil the velocity (0 * NaN is
@@ -86,11 +86,11 @@ class CleanMotion(Stage):
         # A derivative needs its oldest sample on the frame it should be (history frames fall
         # strictly, so the samples between are there too).
         back = self._need - 1
-        have = t["hist_frame"][rows][:, back] == n_now - back
+        have = t["hist_frame"].take(rows, axis=0)[:, back] == n_now - back
         inst *= have  # (finite: the NaNs were zeroed above)
-        total = t["sums"][rows] + inst
+        total = t["sums"].take(rows, axis=0) + inst
         t["sums"][rows] = total
-        cnt = t["counts"][rows] + have
+        cnt = t["counts"].take(rows, axis=0) + have
         t["counts"][rows] = cnt
         means = total / np.maximum(cnt, 1)
         means[cnt == 0] = np.nan

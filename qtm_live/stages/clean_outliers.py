@@ -61,12 +61,12 @@ class CleanOutliers(Stage):
         idx = frame.usable.nonzero()[0]
         if idx.size == 0:
             return frame
-        pos = frame.positions[idx].astype(np.float64)
+        pos = frame.positions.take(idx, axis=0).astype(np.float64)
         ids = frame.ids[idx]
         age = np.zeros(idx.size, np.int64)
         has_id = ids >= 0
         if np.count_nonzero(has_id):
-            rows = self.table.update(frame.number, ids[has_id], frame.positions[idx[has_id]])
+            rows = self.table.update(frame.number, ids[has_id])  # ages only: no positions kept
             age[has_id] = self.table["count"][rows]
         if idx.size < p.min_points:
             return frame

@@ -36,11 +36,11 @@ class CleanOverlap(Stage):
         has_id = ids >= 0
         age = np.zeros(usable.size, np.int64)
         if np.count_nonzero(has_id):
-            rows = self.table.update(frame.number, ids[has_id], frame.positions[usable[has_id]])
+            rows = self.table.update(frame.number, ids[has_id])  # ages only: no positions kept
             age[has_id] = self.table["count"][rows]
         if usable.size < 2:
             return frame
-        pos = frame.positions[usable].astype(np.float64)
+        pos = frame.positions.take(usable, axis=0).astype(np.float64)
         pos -= pos.sum(0) / usable.size  # centred (the mean): the expansion below loses no precision
         sq = (pos * pos).sum(1)
         d2 = sq[:, None] + sq[None, :] - 2.0 * (pos @ pos.T)  # one matmul, no (n, n, 3) temporary

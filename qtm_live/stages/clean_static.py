@@ -77,10 +77,10 @@ class CleanStatic(Stage):
         idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         if idx.size == 0:
             return frame
-        pos = frame.positions[idx]
+        pos = frame.positions.take(idx, axis=0)
         t = self.table
         rows = t.update(n_now, frame.ids[idx], pos)
-        anchor = t["anchor"][rows]
+        anchor = t["anchor"].take(rows, axis=0)  # (take: cheaper than fancy indexing for rows of 2-D)
         moved = ~(((pos - anchor) ** 2).sum(1) <= p.static_radius_mm**2)  # NaN anchor -> moved
         if np.count_nonzero(moved):
             r = rows[moved]

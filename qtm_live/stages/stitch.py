@@ -259,7 +259,7 @@ class Stitch(Stage):
         store, table = self.store, self.store.table
         idx = (frame.usable & (frame.ids >= 0)).nonzero()[0]
         ids = frame.ids[idx]
-        pos32 = frame.positions[idx]
+        pos32 = frame.positions.take(idx, axis=0)
         pos = pos32.astype(np.float64)
         rows = table.update(n, ids, pos32)
         res = frame.residuals[idx]

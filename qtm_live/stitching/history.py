@@ -127,9 +127,10 @@ class TrajectoryTable:
             self._prev_ids = None  # rows moved
         return gone
 
-    def update(self, frame_number: int, ids: np.ndarray, positions: np.ndarray) -> np.ndarray:
-        """Record that `ids` (unique, >= 0) were seen at `positions` in this frame; returns
-        their rows. Evicts stale rows every few frames first."""
+    def update(self, frame_number: int, ids: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
+        """Record that `ids` (unique, >= 0) were seen at `positions` in this frame (only a table
+        with history keeps them: the others take None); returns their rows. Evicts stale rows
+        every few frames first."""
         self._frames_since_evict += 1
         if self._frames_since_evict >= self.evict_every:
             self._frames_since_evict = 0
@@ -144,8 +145,9 @@ class TrajectoryTable:
         if self.history:
             hist, hf = c["hist"], c["hist_frame"]
             if self.history > 1:
-                hist[rows, 1:] = hist[rows, :-1]
-                hf[rows, 1:] = hf[rows, :-1]
+                # (take: a gather of rows of a 2-D/3-D array costs a third of fancy indexing)
+                hist[rows, 1:] = hist.take(rows, axis=0)[:, :-1]
+                hf[rows, 1:] = hf.take(rows, axis=0)[:, :-1]
             hist[rows, 0] = positions
             hf[rows, 0] = frame_number
         c["last"][rows] = frame_number
@@ -169,7 +171,7 @@ class TrajectoryTable:
         ending at `frame_number` (0..K)."""
         # History frames fall strictly from newest to oldest, so once sample j is older than
         # frame_number - j every later one is too: the matches are exactly the leading run.
-        return np.add.reduce(self._store["hist_frame"][rows] == frame_number - self._back, axis=1)
+        return np.add.reduce(self._store["hist_frame"].take(rows, axis=0) == frame_number - self._back, axis=1)
 
 
 def with_removed(frame: Frame, stage: str, points: np.ndarray, flag: int, reasons: list[str]) -> Frame:
