@@ -152,8 +152,30 @@ def test_neighbour_predictor_carries_a_marker_with_its_rigid_neighbours():
     assert np.linalg.norm(pred - later[1]) < 1.0 and sigma < 40
 
 
-def test_neighbour_predict_many_gives_predict_one_bit_for_bit():
-    """The batched prediction (used per frame) must equal the one-loss prediction exactly:
+def _predict_one_reference(np_: NeighbourPredictor, position, nb_tracks, nb_positions, val_error, dt_frames,
+                           tracks_now, pos_now):
+    """The neighbour prediction of one loss written out plainly (the stitcher's code before
+    predictions were batched): the reference the batched code must match bit for bit."""
+    if nb_tracks.size == 0 or tracks_now.size == 0:
+        return None
+    order = np.argsort(tracks_now, kind="stable")
+    srt = tracks_now[order]
+    loc = np.minimum(np.searchsorted(srt, nb_tracks), tracks_now.size - 1)
+    hit = srt[loc] == nb_tracks
+    n_hit = np.count_nonzero(hit)
+    if not n_hit:
+        return None
+    r, t = rigid_transform(nb_positions[hit], pos_now[order[loc[hit]]])
+    sigma = np_.sigma_min + np_.gain * val_error
+    if n_hit < nb_tracks.size:
+        sigma *= 2.0
+    growth = np_.growth_translation if n_hit == 1 else np_.growth
+    sigma += growth * dt_frames / np_.rate
+    return r @ position + t, float(sigma)
+
+
+def test_neighbour_predict_many_gives_the_one_loss_arithmetic_bit_for_bit():
+    """The batched prediction (used per frame) must equal the one-loss arithmetic exactly:
     losses with 0-3 neighbours, some of them not visible now."""
     rng = np.random.default_rng(3)
     np_ = NeighbourPredictor(100.0)
@@ -171,8 +193,13 @@ def test_neighbour_predict_many_gives_predict_one_bit_for_bit():
     pred, sigma, ok = np_.predict_many(losses, 40, tracks_now, pos_now, (order, tracks_now[order]))
     kinds = set()
     for i, ls in enumerate(losses):
-        one = np_.predict_one(ls.position, ls.nb_tracks, ls.nb_positions, ls.val_error, 40 - ls.frame,
-                              tracks_now, pos_now)
+        one = _predict_one_reference(np_, ls.position, ls.nb_tracks, ls.nb_positions, ls.val_error, 40 - ls.frame,
+                                     tracks_now, pos_now)
+        again = np_.predict_one(ls.position, ls.nb_tracks, ls.nb_positions, ls.val_error, 40 - ls.frame,
+                                tracks_now, pos_now)
+        assert (again is None) == (one is None)
+        if one is not None:
+            assert np.array_equal(again[0], one[0]) and again[1] == one[1]
         assert ok[i] == (one is not None)
         if one is not None:
             assert np.array_equal(pred[i], one[0]) and sigma[i] == one[1]

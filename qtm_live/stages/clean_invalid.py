@@ -14,7 +14,7 @@ from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
 from qtm_live.stages.base import Stage, StageParams, register_stage
-from qtm_live.stitching.history import removed_meta
+from qtm_live.stitching.history import with_removed
 
 
 class CleanInvalidParams(StageParams):
@@ -61,7 +61,4 @@ class CleanInvalid(Stage):
         if not np.count_nonzero(bad):
             return frame
         reasons = np.where(~finite, "nan", np.where(zero, "zero", np.where(far, "out_of_range", "duplicate_id")))
-        flags = frame.flags | np.where(bad, np.uint16(Flag.INVALID), np.uint16(0)).astype(np.uint16)
-        return frame.evolve(
-            flags=flags, meta_update=removed_meta(frame.meta, self.name, frame.ids[bad], reasons[bad].tolist())
-        )
+        return with_removed(frame, self.name, bad.nonzero()[0], Flag.INVALID, reasons[bad].tolist())

@@ -119,9 +119,8 @@ class CleanMotion(Stage):
         x = np.where(valid, means, 0.0)
         flagged = np.zeros(means.shape, bool)
         base = valid & established[:, None]
-        # (count_nonzero and add.reduce: ndarray.sum/any go through a Python wrapper that
-        # costs more than the arithmetic on these few dozen values)
-        # counts per column by adding the booleans (count_nonzero with an axis is Python code)
+        # (counts and sums by add.reduce: ndarray.sum/any and count_nonzero with an axis go
+        # through Python code that costs more than the arithmetic on these few dozen values)
         profile = np.where((np.add.reduce(base, axis=0) >= p.min_population)[None, :], base, valid)
         for _ in range(p.max_iter):
             rest = profile & ~flagged

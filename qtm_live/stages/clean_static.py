@@ -79,7 +79,7 @@ class CleanStatic(Stage):
             return frame
         pos = frame.positions.take(idx, axis=0)
         t = self.table
-        rows = t.update(n_now, frame.ids[idx], pos)
+        rows = t.update(n_now, frame.ids[idx])  # ages and stillness: no positions kept
         anchor = t["anchor"].take(rows, axis=0)  # (take: cheaper than fancy indexing for rows of 2-D)
         moved = ~(((pos - anchor) ** 2).sum(1) <= p.static_radius_mm**2)  # NaN anchor -> moved
         if np.count_nonzero(moved):

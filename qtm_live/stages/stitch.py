@@ -264,12 +264,11 @@ class Stitch(Stage):
         rows = table.update(n, ids, pos32)
         res = frame.residuals[idx]
         has_res = res >= 0
-        if np.count_nonzero(has_res) == has_res.size:  # the usual case: every residual known
-            table["res_sum"][rows] += res
-            table["res_n"][rows] += 1
-        else:
-            table["res_sum"][rows[has_res]] += res[has_res]
-            table["res_n"][rows[has_res]] += 1
+        # only known residuals (>= 0) count; usually all are, and the masking is skipped
+        all_known = np.count_nonzero(has_res) == has_res.size
+        res_rows, res_known = (rows, res) if all_known else (rows[has_res], res[has_res])
+        table["res_sum"][res_rows] += res_known
+        table["res_n"][res_rows] += 1
         revisions: list[TrackRevision] = []
         joins_out: list[tuple[int, int, int, float]] = []
 

@@ -250,10 +250,10 @@ class NeighbourPredictor:
 
     def predict_many(self, losses: list[Loss], frame: int, tracks_now: np.ndarray, pos_now: np.ndarray,
                      by_track: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """`predict_one` for every loss at once: (k, 3) predictions, (k,) spreads and (k,) a
-        mask of the losses predicted (neighbours and some of them visible now). The same
-        arithmetic in the same order, so the same bits; one lookup for all the neighbours,
-        and the usual case (one neighbour visible: a translation) without a loop."""
+        """Each loss carried by its neighbours visible now: (k, 3) predictions, (k,) spreads and
+        (k,) a mask of the losses predicted (neighbours and some of them visible now). One
+        lookup for all the neighbours, and the usual case (one neighbour visible: a
+        translation) without a loop."""
         k = len(losses)
         pred, sigma, ok = np.zeros((k, 3)), np.full(k, np.inf), np.zeros(k, bool)
         sizes = np.fromiter((ls.nb_tracks.size for ls in losses), np.int64, k)
@@ -291,21 +291,10 @@ class NeighbourPredictor:
     def predict_one(self, position: np.ndarray, nb_tracks: np.ndarray, nb_positions: np.ndarray, val_error: float,
                     dt_frames: int, tracks_now: np.ndarray, pos_now: np.ndarray,
                     by_track: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, float] | None:
-        """`by_track`: (argsort of tracks_now, tracks_now sorted), made once per frame by a
-        caller predicting many losses."""
-        if nb_tracks.size == 0 or tracks_now.size == 0:
-            return None
-        order, srt = by_track if by_track is not None else sorted_tracks(tracks_now)
-        loc = srt.searchsorted(nb_tracks)
-        loc = np.minimum(loc, tracks_now.size - 1)
-        hit = srt[loc] == nb_tracks
-        n_hit = np.count_nonzero(hit)
-        if not n_hit:
-            return None
-        r, t = rigid_transform(nb_positions[hit], pos_now[order[loc[hit]]])
-        sigma = self.sigma_min + self.gain * val_error
-        if n_hit < nb_tracks.size:
-            sigma *= 2.0  # fewer neighbours than validated with
-        growth = self.growth_translation if n_hit == 1 else self.growth
-        sigma += growth * dt_frames / self.rate
-        return r @ position + t, float(sigma)
+        """One loss's prediction and spread, or None when none of its neighbours is visible
+        now. `by_track`: (argsort of tracks_now, tracks_now sorted), if the caller has it."""
+        loss = Loss(frame=0, position=position, velocity=np.zeros(3), nb_tracks=np.asarray(nb_tracks, np.int64),
+                    nb_positions=np.asarray(nb_positions, np.float64), val_error=val_error)
+        pred, sigma, ok = self.predict_many([loss], dt_frames, tracks_now, pos_now,
+                                            by_track if by_track is not None else sorted_tracks(tracks_now))
+        return (pred[0], float(sigma[0])) if ok[0] else None
