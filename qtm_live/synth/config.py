@@ -87,6 +87,29 @@ class EmptyConfig(_Part):
     large_range: tuple[int, int] = (150, 250)
 
 
+class ReflectionConfig(_Part):
+    """Surface reflections (thesis figure 3-10): mirror images of markers just below the surface.
+
+    Underwater cameras see the surface from below as a mirror (total internal reflection beyond
+    about 49 degrees from the vertical), so QTM reconstructs a marker at depth d also at height d
+    above the surface: a point that moves exactly like the marker, labelled -1 like all noise.
+    Only markers within `depth_band_mm` of the surface reflect (deeper, the image is too faint
+    and too oblique); an episode ends when the marker leaves the band or after a log-normal
+    number of frames (median 0.3 s at 100 Hz: surface waves break the mirror up quickly).
+    `per_10s` = 1.0 episode per 10 s a marker spends in the band: a swimmer lying just under
+    the surface for 10 s (all 21 markers in the band) gets about 20 reflections, which with
+    the ghosts, duplicates and outliers keeps such a take near the top of table 5-3's 0-30
+    noise points; a take that never comes within the band gets none (and the same numbers).
+    """
+
+    depth_band_mm: float = Field(600.0, ge=0)  # markers at most this far below the surface
+    per_10s: float = Field(1.0, ge=0)  # episodes per 10 s of one marker in the band
+    median_frames: float = Field(30.0, gt=0)  # episode length: log-normal
+    sigma: float = Field(0.8, ge=0)  # of log(frames)
+    max_frames: int = Field(200, ge=1)
+    jitter_mm: float = Field(0.8, ge=0)  # per axis, on top of the marker's own jitter
+
+
 class NoiseConfig(BaseModel):
     """All parts of the noise model; `NoiseConfig.off()` gives one whole tracklet per marker."""
 
@@ -99,6 +122,7 @@ class NoiseConfig(BaseModel):
     dropped: DropConfig = DropConfig()
     jitter: JitterConfig = JitterConfig()
     empty: EmptyConfig = EmptyConfig()
+    reflections: ReflectionConfig = ReflectionConfig()
     shuffle: bool = True  # raw point order carries no information
 
     @model_validator(mode="after")
@@ -115,7 +139,7 @@ class NoiseConfig(BaseModel):
     @classmethod
     def off(cls) -> NoiseConfig:
         """Everything switched off: each marker one full tracklet, no noise, no jitter."""
-        parts = ("occlusion", "ghosts", "duplicates", "outliers", "extraneous", "dropped", "jitter", "empty")
+        parts = [name for name, f in cls.model_fields.items() if isinstance(f.default, _Part)]
         return cls(**{p: {"enabled": False} for p in parts})
 
     def with_parts(self, **enabled: bool) -> NoiseConfig:

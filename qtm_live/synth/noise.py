@@ -2,8 +2,8 @@
 
 Input: clean positions (F, M, 3) of the labelled markers and their outward normals. Output:
 `Track`s, one per raw trajectory: every tracklet of every marker (split by occlusions, each
-a new id), ghosts, duplicates, far outliers, the static L-frame and empty trajectories. The
-frame loop never appears: masks are whole (F, M) arrays and each event is a slice.
+a new id), ghosts, duplicates, far outliers, the static L-frame, empty trajectories and surface
+reflections. The frame loop never appears: masks are whole (F, M) arrays and each event is a slice.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ from qtm_live.synth import path as P
 from qtm_live.synth.config import NoiseConfig
 from qtm_live.synth.visibility import camera_counts, estimate_normals
 
-KINDS = ("marker", "ghost", "duplicate", "outlier", "extraneous", "empty")
+KINDS = ("marker", "ghost", "duplicate", "outlier", "extraneous", "empty", "reflection")
+SURFACE_Z = float(P.POOL_MAX[2])  # the water surface: the pool's top plane
 TRUNK_LABELS = ("LSHO", "RSHO", "CHST", "STOM", "SPINE", "LWAIST", "RWAIST", "LHIP", "RHIP")
 
 
@@ -230,7 +231,56 @@ def apply_noise(markers: np.ndarray, rate: float, labels: list[str], rng: np.ran
         if rng.random() < e.large_probability:
             n_empty += int(rng.integers(e.large_range[0], e.large_range[1] + 1))
         tracks += [Track("empty", -1, 0, np.zeros((0, 3)), np.zeros(0)) for _ in range(n_empty)]
+    marker_tracks = [t for t in tracks if t.kind == "marker"]
+    tracks += reflection_tracks(markers, marker_tracks, dropped, rate, cfg, rng, jit)
     return NoiseResult(tracks, dropped, vis, cams)
+
+
+def reflection_tracks(
+    markers: np.ndarray,
+    marker_tracks: list[Track],
+    dropped: list[int],
+    rate: float,
+    cfg: NoiseConfig,
+    rng: np.random.Generator,
+    jitter_sd: float,
+) -> list[Track]:
+    """Mirror images about the surface of markers just below it (thesis figure 3-10).
+
+    Draws from a generator spawned from `rng`, never from `rng` itself, and only when some
+    marker is in the band: every other number of the take is the same with the part on or off."""
+    r = cfg.reflections
+    f, m, _ = markers.shape
+    with np.errstate(invalid="ignore"):  # NaN samples of a real take are never in the band
+        depth = SURFACE_Z - markers[..., 2]
+        band = (depth >= 0.0) & (depth <= r.depth_band_mm)
+    band[:, dropped] = False
+    if not r.enabled or r.per_10s <= 0 or not band.any():
+        return []
+    own = rng.spawn(1)[0]
+    # The image mirrors what the cameras measure: the marker's noisy sample where it is
+    # reconstructed, elsewhere (occluded from direct view) its position with the same jitter.
+    seen = markers + own.normal(0.0, jitter_sd, markers.shape) if jitter_sd > 0 else markers.copy()
+    for tr in marker_tracks:
+        seen[tr.start : tr.stop, tr.label] = tr.positions
+    starts = np.argwhere(band & (own.random((f, m)) < r.per_10s / (10.0 * rate)))  # in frame order
+    lengths = own.lognormal(np.log(r.median_frames), r.sigma, len(starts))
+    free_from = np.zeros(m, np.int64)  # one image per marker at a time
+    out = []
+    for (fr, j), n in zip(starts, lengths):
+        if fr < free_from[j]:
+            continue
+        # The episode ends after its length, or earlier when the marker leaves the band.
+        inside = band[fr : fr + int(np.clip(round(n), 1, r.max_frames)), j]
+        stop = fr + (inside.size if inside.all() else int(inside.argmin()))
+        free_from[j] = stop
+        img = seen[fr:stop, j].copy()
+        img[:, 2] = 2.0 * SURFACE_Z - img[:, 2]
+        if r.jitter_mm > 0:
+            img += own.normal(0.0, r.jitter_mm, img.shape)
+        res = np.clip(own.uniform(1.0, 4.0) + own.normal(0.0, 0.15, len(img)), 0.1, 25.0)
+        out.append(Track("reflection", -1, int(fr), img, res))
+    return out
 
 
 def _lframe(rng, n_markers: int, n_frames: int, noisy, resid) -> list[Track]:
