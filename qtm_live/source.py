@@ -1,12 +1,17 @@
 """The live source: the official qtm-rt client, hardened, reconnecting, feeding a queue.
 
 Guards against the client pitfalls of ../shared/spec/QTM-RT.md:
-- connect() and get_state() run under our own timeouts (qtm-rt has none for them);
+- we open the socket ourselves with qtm-rt's protocol behind a guard (`_GuardedProtocol`),
+  so every byte from the first one is framed and checked by our codec before qtm-rt sees it:
+  a size below 8 (an endless loop in qtm-rt), an unknown packet or event type, a Data packet
+  whose components do not add up (exceptions or a 2**32-step loop in qtm-rt) drop the
+  connection instead; so does a server closing it, at once, not after a timeout;
+- every handshake step (connect + version, getstate, getparameters, the first frame) runs
+  under our own timeout (qtm-rt has none for some of them) and a failure names the step;
 - on_packet only enqueues (never decodes, never raises): decoding happens in the consumer;
-- a byte-stream guard checks packet sizes before qtm-rt sees them (a size below 8 sends
-  qtm-rt into an endless loop) and drops the connection instead;
 - any command that times out ruins qtm-rt's request pairing: the connection is reopened;
 - after `streamframes stop` we drain ~150 ms before another command.
+Each failed attempt is one warning line: what went wrong, then when we try again.
 It reconnects when QTM goes away, restarts or goes silent, and reports its state. Every
 frame that arrives is either delivered or counted. Reconnect timing: right after a connection
 that streamed is lost, QTM is most likely restarting (or a take is being reloaded), so it is
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import random
 import time
 from dataclasses import dataclass
@@ -27,15 +33,26 @@ from typing import Literal
 import numpy as np
 import qtm_rt
 from pydantic import BaseModel, ConfigDict, Field
+from qtm_rt.protocol import QRTCommandException, QTMProtocol
 
 from qtm_live.errors import ProtocolError
 from qtm_live.frame import Frame
 from qtm_live.frame_queue import DropOldestQueue
-from qtm_live.rt.codec import COMPONENT_NAMES, ComponentType, PacketReader, decode_data
+from qtm_live.rt.codec import (
+    COMPONENT_NAMES,
+    ComponentType,
+    Packet,
+    PacketReader,
+    PacketType,
+    PayloadError,
+    check_data_layout,
+    decode_data,
+)
 from qtm_live.rt.params_xml import TakeParameters, parse_parameters_xml
 from qtm_live.source_events import SessionStarted, SourceFinished, TakeEnded, TakeStarted
 
 log = logging.getLogger(__name__)
+
 
 class SourceParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -96,21 +113,86 @@ class RawFrame:
         )
 
 
-class _GuardedReceiver:
-    """Sits in front of qtm-rt's receiver: validates packet framing, then passes bytes on."""
+# What a streaming client can be sent; files (C3D, QTM) and Discover come only when asked for.
+_CLIENT_PACKET_TYPES = frozenset(
+    {
+        PacketType.ERROR,
+        PacketType.COMMAND,
+        PacketType.XML,
+        PacketType.DATA,
+        PacketType.NO_MORE_DATA,
+        PacketType.EVENT,
+    }
+)
 
-    def __init__(self, inner, on_violation):
-        self.inner = inner
-        self.reader = PacketReader()
-        self.on_violation = on_violation
+
+def check_packet(packet: Packet) -> None:
+    """Raise ProtocolError for a framed packet qtm-rt's receiver would choke on."""
+    if packet.type not in _CLIENT_PACKET_TYPES:
+        raise PayloadError(f"unexpected {packet.type.name} packet (the source never asks for one)")
+    if packet.type is PacketType.DATA:
+        check_data_layout(packet.payload)
+    elif packet.type is PacketType.EVENT:
+        packet.event  # noqa: B018 - raises for a wrong size or an unknown event number
+
+
+class _GuardedProtocol(QTMProtocol):
+    """qtm-rt's protocol that only ever sees packets our codec has framed and checked.
+
+    On a protocol violation, or when the server closes the connection, every command still
+    waiting fails at once with the reason (qtm-rt would leave them to run out their timeout).
+    """
+
+    def __init__(self, *, describe_step, **kwargs):  # type: ignore[no-untyped-def]
+        super().__init__(**kwargs)
+        self._reader = PacketReader()
+        self._describe_step = describe_step  # what the client is doing, for error messages
+        self.error: Exception | None = None  # why the connection ended, once it has
 
     def data_received(self, data: bytes) -> None:
-        try:
-            self.reader.feed(data)
-        except ProtocolError as exc:
-            self.on_violation(exc)
+        if self.error is not None:
             return
-        self.inner.data_received(data)
+        packets, framing_error = self._reader.feed_until_error(data)
+        for packet in packets:  # one at a time: frames before a bad packet are delivered
+            try:
+                check_packet(packet)
+            except ProtocolError as exc:
+                self._violation(exc)
+                return
+            try:
+                super().data_received(packet.encode())
+            except Exception as exc:  # noqa: BLE001 - qtm-rt raising would kill the transport
+                self._violation(
+                    ProtocolError(f"qtm-rt could not handle a {packet.type.name} packet: {exc!r}")
+                )
+                return
+        if framing_error is not None:
+            self._violation(framing_error)
+
+    def _violation(self, exc: ProtocolError) -> None:
+        self.error = ProtocolError(f"{exc} (during {self._describe_step()})")
+        self._fail_waiting(self.error)
+        if self.transport is not None:
+            self.transport.abort()  # not close(): a hostile server need not read what we send
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self.error is None:
+            how = "" if exc is None else f" ({exc})"
+            self.error = ConnectionError(
+                f"the server closed the connection{how} during {self._describe_step()}"
+            )
+        self._fail_waiting(self.error)
+        super().connection_lost(exc)
+
+    def _fail_waiting(self, exc: Exception) -> None:
+        waiting = list(self.request_queue)
+        self.request_queue.clear()
+        if self.event_future is not None:
+            waiting.append(self.event_future)
+            self.event_future = None
+        for future in waiting:
+            if not future.done():
+                future.set_exception(exc)
 
 
 async def _answered(what: str, coro, timeout: float):  # type: ignore[no-untyped-def]
@@ -124,7 +206,9 @@ async def _answered(what: str, coro, timeout: float):  # type: ignore[no-untyped
 class QtmSource:
     """Connects, streams into `queue`, reconnects. Run `run()` as a task; `stop()` ends it."""
 
-    def __init__(self, params: SourceParams, queue: DropOldestQueue | None = None, *, name: str | None = None):
+    def __init__(
+        self, params: SourceParams, queue: DropOldestQueue | None = None, *, name: str | None = None
+    ):
         self.params = params
         self.queue = queue if queue is not None else DropOldestQueue(params.queue_size)
         self.name = name or f"qtm://{params.host}:{params.port}"
@@ -149,6 +233,7 @@ class QtmSource:
         self.lost_at: float | None = None  # time.monotonic() when a streaming connection last ended
         self.session_started_at: float | None = None  # time.monotonic() of the last SessionStarted
         self._fast_attempts = 0  # attempts made inside the fast-retry window
+        self._step = "connect"  # the handshake step under way, for error messages
 
     # -- callbacks from qtm-rt: tiny, never raise ---------------------------------------
     def _on_packet(self, packet) -> None:
@@ -161,10 +246,12 @@ class QtmSource:
             # Lossless: never dropped; reading pauses at half the queue, and what one socket
             # read already holds (a few hundred frames at most) may overfill it a little.
             lossless = self.params.lossless
-            self.queue.put_nowait(RawFrame(bytes(packet.data), now, self.component), droppable=not lossless)
+            self.queue.put_nowait(
+                RawFrame(bytes(packet.data), now, self.component), droppable=not lossless
+            )
             if lossless and len(self.queue) >= self.queue.maxsize // 2:
                 self._pause_reading()
-        except Exception:  # noqa: BLE001 - an exception here would tear qtm-rt down
+        except Exception:  # noqa: BLE001, S110 - an exception here would tear qtm-rt down
             pass
 
     def _pause_reading(self) -> None:
@@ -195,20 +282,11 @@ class QtmSource:
                 self._last_packet_ns = time.perf_counter_ns()
             elif name == "EventQTMShuttingDown":
                 self._lost.set()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001, S110 - a callback or a closing step must never raise
             pass
 
     def _on_disconnect(self, exc) -> None:
         self._lost.set()
-
-    def _on_violation(self, exc: ProtocolError) -> None:
-        self.protocol_errors += 1
-        self.last_error = f"protocol error: {exc}"
-        log.warning("%s: %s; dropping the connection", self.name, exc)
-        self._lost.set()
-        conn = self._conn
-        if conn is not None:
-            conn.disconnect()
 
     # -- drop accounting ----------------------------------------------------------------
     def drops(self) -> dict[str, int]:
@@ -238,8 +316,9 @@ class QtmSource:
                     raise
                 except Exception as exc:  # noqa: BLE001 - every failure leads to a reconnect
                     self.connection_failures += 1
-                    self.last_error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                    log.warning("%s: %s", self.name, self.last_error)
+                    if isinstance(exc, ProtocolError):
+                        self.protocol_errors += 1
+                    self.last_error = self._describe(exc)
                 finally:
                     await self._close_connection()
                 if self._streamed:
@@ -252,20 +331,46 @@ class QtmSource:
                 attempt += 1
                 if self.params.max_attempts is not None and attempt > self.params.max_attempts:
                     self.state = "failed"
-                    self.queue.put_nowait(SourceFinished(f"gave up after {attempt - 1} attempts: {self.last_error}"), droppable=False)
+                    log.warning(
+                        "%s: %s; giving up after %d attempts", self.name, self.last_error, attempt
+                    )
+                    self.queue.put_nowait(
+                        SourceFinished(f"gave up after {attempt - 1} attempts: {self.last_error}"),
+                        droppable=False,
+                    )
                     return
                 delay = self.retry_delay(attempt)
                 self.state = "reconnecting"
                 self.reconnects += 1
-                log.info("%s: reconnecting in %.2f s (attempt %d)", self.name, delay, attempt)
+                log.warning(
+                    "%s: %s; reconnecting in %.2f s (attempt %d)",
+                    self.name,
+                    self.last_error,
+                    delay,
+                    attempt,
+                )
                 try:
                     await asyncio.wait_for(self._stop.wait(), timeout=delay)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     pass
         finally:
             if self.state != "failed":
                 self.state = "stopped"
                 self.queue.put_nowait(SourceFinished("stopped"), droppable=False)
+
+    def _describe(self, exc: BaseException) -> str:
+        """One line for a failed connection, naming the handshake step where that helps."""
+        if isinstance(exc, ProtocolError):
+            return f"protocol error: {exc}"
+        if isinstance(exc, QRTCommandException):
+            return f"{self._step}: the server answered with an error: {exc.value!r}"
+        if isinstance(exc, (TimeoutError, ConnectionError)) and str(exc):
+            return str(exc)
+        return (
+            f"{type(exc).__name__}: {exc}"
+            if str(exc)
+            else f"{type(exc).__name__} during {self._step}"
+        )
 
     def retry_delay(self, attempt: int, now: float | None = None) -> float:
         """Seconds before reconnect attempt `attempt` (1 = first after a failure)."""
@@ -290,26 +395,61 @@ class QtmSource:
         self._stop.set()
         self._lost.set()
 
+    async def _open(self) -> None:
+        """TCP connect and the version exchange, with our guarded protocol from the first byte."""
+        p = self.params
+        loop = asyncio.get_running_loop()
+        self._step = f"connect to {p.host}:{p.port}"
+
+        def protocol() -> _GuardedProtocol:
+            return _GuardedProtocol(
+                loop=loop,
+                on_event=self._on_event,
+                on_disconnect=self._on_disconnect,
+                describe_step=lambda: self._step,
+            )
+
+        try:
+            _, proto = await loop.create_connection(protocol, p.host, p.port)
+        except OSError as exc:
+            if isinstance(exc, TimeoutError):
+                raise
+            reason = (
+                os.strerror(exc.errno)
+                if exc.errno and exc.errno > 0
+                else (exc.strerror or str(exc))
+            )
+            raise ConnectionError(f"cannot connect to {p.host}:{p.port}: {reason}") from None
+        self._conn = qtm_rt.QRTConnection(proto, timeout=p.command_timeout)
+        self._paused = False
+        self._step = f"version {p.version}"
+        try:
+            await proto.set_version(p.version)
+        except QRTCommandException as exc:
+            raise ConnectionError(
+                f"the server refused protocol version {p.version}: {exc.value!r}"
+            ) from None
+
     async def _one_connection(self) -> None:
         p = self.params
         self.state = "connecting"
         self._lost.clear()
-        conn = await asyncio.wait_for(
-            qtm_rt.connect(
-                p.host, p.port, version=p.version, on_event=self._on_event,
-                on_disconnect=self._on_disconnect, timeout=p.command_timeout,
-            ),
-            timeout=p.connect_timeout,
-        )
-        if conn is None:
-            raise ConnectionError(f"cannot connect to {p.host}:{p.port}")
-        self._conn = conn
-        self._paused = False
-        protocol = conn._protocol  # noqa: SLF001 - the only way to guard qtm-rt's receiver
-        protocol._receiver = _GuardedReceiver(protocol._receiver, self._on_violation)  # noqa: SLF001
+        try:
+            await asyncio.wait_for(self._open(), timeout=p.connect_timeout)
+        except TimeoutError:
+            raise TimeoutError(f"{self._step}: no answer in {p.connect_timeout:g} s") from None
+        conn = self._conn
+        self._step = "getstate"
         await _answered("getstate", conn.get_state(), p.command_timeout)
-        xml = await _answered("getparameters", conn.get_parameters(["general", "3d"]), p.command_timeout)
-        params = parse_parameters_xml(xml.decode("utf-8", "replace") if isinstance(xml, bytes) else xml)
+        self._step = "getparameters"
+        xml = await _answered(
+            "getparameters", conn.get_parameters(["general", "3d"]), p.command_timeout
+        )
+        if not isinstance(xml, bytes | str):
+            raise ProtocolError(f"getparameters: the reply is a {type(xml).__name__}, not XML")
+        params = parse_parameters_xml(
+            xml.decode("utf-8", "replace") if isinstance(xml, bytes) else xml
+        )
         if params.frequency is None:
             raise ProtocolError("GetParameters reply has no General/Frequency")
         self.parameters = params
@@ -328,12 +468,14 @@ class QtmSource:
         )
         self._take_running = True
         self._last_packet_ns = time.perf_counter_ns()
+        self._step = "streamframes (first frame)"
         await _answered(
             "streamframes (first frame)",
             conn.stream_frames(components=[p.components], on_packet=self._on_packet),
             p.command_timeout,
         )
         self.state = "streaming"
+        self._step = "streaming"
         log.info("%s: streaming %s at %.1f Hz", self.name, p.components, params.frequency)
         await self._watch()
 
@@ -344,7 +486,7 @@ class QtmSource:
         while not self._lost.is_set():
             try:
                 await asyncio.wait_for(self._lost.wait(), timeout=tick)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
             if self._paused:
                 # We stopped reading ourselves (lossless backpressure): no frame can arrive, so
@@ -358,7 +500,8 @@ class QtmSource:
                 break
         if self._stop.is_set():
             return
-        raise ConnectionError(self.last_error or "connection lost")
+        error = getattr(getattr(self._conn, "_protocol", None), "error", None)
+        raise error or ConnectionError("connection lost while streaming")
 
     async def _close_connection(self) -> None:
         conn, self._conn = self._conn, None
@@ -368,9 +511,9 @@ class QtmSource:
             if conn.has_transport() and self._stop.is_set():
                 await conn.stream_frames_stop()
                 await asyncio.sleep(self.params.drain_after_stop)  # late frames land here
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001, S110 - a callback or a closing step must never raise
             pass
         try:
             conn.disconnect()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001, S110 - a callback or a closing step must never raise
             pass

@@ -27,6 +27,7 @@ from qtm_live.rt.codec import (
     PayloadError,
     Points3D,
     Points3DNoLabels,
+    check_data_layout,
     decode_data,
     encode_command,
     encode_data,
@@ -305,6 +306,41 @@ def test_decode_rejects_inconsistent_components():
     struct.pack_into("<I", missing, 12, 1)
     with pytest.raises(PayloadError, match="component 1 of 1 is missing"):
         decode_data(bytes(missing))
+
+
+def test_feed_until_error_returns_the_packets_before_a_framing_error():
+    good = encode_command("a") + encode_event(Event.CONNECTED)
+    packets, error = PacketReader().feed_until_error(good + struct.pack("<II", 0, 3) + good)
+    assert [p.type for p in packets] == [PacketType.COMMAND, PacketType.EVENT]
+    assert isinstance(error, FramingError) and "packet size 0" in str(error)
+    reader = PacketReader()
+    reader.feed_until_error(struct.pack("<II", 8, 42))
+    assert reader.feed_until_error(good) == ([], reader._error)
+
+
+_ONE = struct.pack("<qII", 0, 7, 1)
+LAYOUTS = [  # payload, error or None; qtm-rt's QRTPacket loops or raises on every bad one
+    (encode_data(1, 0, [Points3D(np.zeros((2, 3), np.float32))])[8:], None),
+    (struct.pack("<qII", 0, 7, 0), None),
+    (b"\0" * 15, "below its 16-byte header"),
+    (
+        struct.pack("<qII", 0, 7, 2**32 - 1) + struct.pack("<II", 0, 1),
+        "4294967295 components cannot fit",
+    ),
+    (_ONE + struct.pack("<II", 0, 1), "component 1 size 0"),
+    (_ONE + struct.pack("<II", 9, 1), "component 1 size 9 does not fit the 8 bytes left"),
+    (_ONE + struct.pack("<II", 8, 99), "unknown component type 99"),
+    (_ONE + struct.pack("<II", 8, 0), "unknown component type 0"),
+]
+
+
+@pytest.mark.parametrize(("payload", "error"), LAYOUTS)
+def test_check_data_layout(payload, error):
+    if error is None:
+        check_data_layout(payload)
+    else:
+        with pytest.raises(PayloadError, match=error):
+            check_data_layout(payload)
 
 
 def test_builders_reject_bad_shapes():

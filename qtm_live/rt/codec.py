@@ -159,8 +159,16 @@ class PacketReader:
         return len(self._buffer)
 
     def feed(self, data: bytes) -> list[Packet]:
+        packets, error = self.feed_until_error(data)
+        if error is not None:
+            raise error
+        return packets
+
+    def feed_until_error(self, data: bytes) -> tuple[list[Packet], FramingError | None]:
+        """Like `feed`, but the packets completed before a framing error are returned with
+        it, so a client can still deliver the frames that came in the same read."""
         if self._error is not None:
-            raise self._error
+            return [], self._error
         self._buffer += data
         packets: list[Packet] = []
         buf = self._buffer
@@ -183,9 +191,9 @@ class PacketReader:
         except FramingError as exc:
             self._error = exc
             self._buffer = bytearray()
-            raise
+            return packets, exc
         del buf[:start]
-        return packets
+        return packets, None
 
 
 # -- encoding ---------------------------------------------------------------------------------
@@ -390,6 +398,32 @@ def _decode_points(ctype: ComponentType, body: memoryview, frame: int) -> Compon
     if "id" in dtype.names:
         return Points3DNoLabels(pos, rec["id"].astype(np.int32), res, drop, oos)
     return Points3D(pos, res, drop, oos)
+
+
+def check_data_layout(payload: bytes) -> None:
+    """Check a Data packet's framing (header, component sizes and types) without decoding
+    its points: cheap enough for the receive path, strict enough that a client which walks
+    the components itself (qtm-rt) cannot be sent into a long loop or an exception."""
+    view = memoryview(payload)
+    if len(view) < DATA_HEADER.size:
+        raise PayloadError(f"data packet payload of {len(view)} bytes is below its 16-byte header")
+    _, frame, count = DATA_HEADER.unpack_from(view, 0)
+    if count > (len(view) - DATA_HEADER.size) // COMPONENT_HEADER.size:
+        raise PayloadError(f"frame {frame}: {count} components cannot fit in {len(view)} bytes")
+    pos = DATA_HEADER.size
+    for k in range(count):
+        size, ctype_num = COMPONENT_HEADER.unpack_from(view, pos)
+        if size < COMPONENT_HEADER.size or pos + size > len(view):
+            raise PayloadError(
+                f"frame {frame}: component {k + 1} size {size} does not fit the "
+                f"{len(view) - pos} bytes left"
+            )
+        if ctype_num not in _COMPONENT_NUMBERS:
+            raise PayloadError(f"frame {frame}: unknown component type {ctype_num}")
+        pos += size
+
+
+_COMPONENT_NUMBERS = frozenset(int(c) for c in ComponentType)
 
 
 def decode_data(payload: bytes) -> DataPacket:
