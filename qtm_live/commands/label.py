@@ -1,5 +1,8 @@
 """`qtm-live label raw.c3d --assignments out.csv [-o labelled.c3d]`: offline relabelling
-through exactly the live causal pipeline, as fast as it runs."""
+through exactly the live causal pipeline, as fast as it runs.
+
+Outputs are checked before the run (never an input file, writable) and written whole at the
+end (qtm_live/outputs.py), so a failed run leaves no partial CSV and overwrites nothing."""
 
 from __future__ import annotations
 
@@ -7,7 +10,9 @@ import argparse
 
 from qtm_live.assembly import add_pipeline_arguments, build_context, build_pipeline
 from qtm_live.c3dio import read_c3d
+from qtm_live.errors import InputFileError
 from qtm_live.offline import label_recording, write_assignments_csv, write_labelled_c3d
+from qtm_live.outputs import OutputFiles
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,13 +25,26 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    rec = read_c3d(args.raw)
-    context = build_context(args, rate=rec.rate)
-    pipeline = build_pipeline(args, context)
-    result = label_recording(rec, pipeline, context.markerset, keep_positions=bool(args.output))
-    write_assignments_csv(args.assignments, result, context.markerset.labels)
-    if args.output:
-        write_labelled_c3d(args.output, rec, result, context.markerset.labels)
+    outputs = OutputFiles(
+        {"--assignments": args.assignments, "-o": args.output},
+        inputs={
+            "input take": args.raw,
+            "--calibration trial": args.calibration,
+            "--config": args.config,
+            "--markerset": args.markerset,
+            "--checkpoint": args.checkpoint,
+        },
+    )
+    with outputs:  # checked before reading anything: a refused output costs no time
+        rec = read_c3d(args.raw)
+        if rec.n_frames == 0:
+            raise InputFileError(f"{args.raw}: the take has no frames")
+        context = build_context(args, rate=rec.rate)
+        pipeline = build_pipeline(args, context)
+        result = label_recording(rec, pipeline, context.markerset, keep_positions=bool(args.output))
+        write_assignments_csv(outputs["--assignments"], result, context.markerset.labels)
+        if args.output:
+            write_labelled_c3d(outputs["-o"], rec, result, context.markerset.labels)
     labelled = int((result.label >= 0).sum())
     print(
         f"{args.raw}: {result.n_frames} frames, {result.label.size} points, {labelled} labelled, "
