@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from qtm_live.errors import C3DError
+from qtm_live.rates import rate_error
 
 _UNIT_TO_MM = {"": 1.0, "mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
 _UNIDENTIFIED = re.compile(r"^(\*\d+|\d+|unlabeled\s*\d+|unlabelled\s*\d+)$", re.IGNORECASE)
@@ -134,8 +135,14 @@ def read_c3d(path: str | Path) -> Recording:
             labels = labels[:n_points]
             labels += [f"*{i}" for i in range(len(labels), n_points)]
             rate = float(reader.point_rate)
-            units = (reader.get("POINT:UNITS").string_value.strip().lower()
-                     if reader.get("POINT:UNITS") is not None else "mm")
+            bad_rate = rate_error(rate)  # before any frame is read or any stage sized by it
+            if bad_rate is not None:
+                raise C3DError(f"{path}: POINT:RATE {bad_rate}")
+            units = (
+                reader.get("POINT:UNITS").string_value.strip().lower()
+                if reader.get("POINT:UNITS") is not None
+                else "mm"
+            )
             n_expected = int(reader.last_frame) - int(reader.first_frame) + 1
             frame_bytes = _check_data_size(reader, n_expected, len(data), path)
             frames = []
@@ -148,13 +155,15 @@ def read_c3d(path: str | Path) -> Recording:
     except C3DError:
         raise
     except Exception as exc:  # noqa: BLE001 - the c3d package raises many kinds on bad files
-        raise C3DError(f"{path}: not a readable C3D file ({type(exc).__name__}: {_short(exc)})") from None
+        raise C3DError(
+            f"{path}: not a readable C3D file ({type(exc).__name__}: {_short(exc)})"
+        ) from None
     if frame_bytes == 0:
         frames = [np.zeros((n_points, 5), np.float32)] * n_expected
     if n_expected < 0 or len(frames) != n_expected:
-        raise C3DError(f"{path}: truncated C3D: header promises {n_expected} frames, found {len(frames)}")
-    if not np.isfinite(rate) or rate <= 0:
-        raise C3DError(f"{path}: invalid POINT:RATE {rate}")
+        raise C3DError(
+            f"{path}: truncated C3D: header promises {n_expected} frames, found {len(frames)}"
+        )
     scale = _UNIT_TO_MM.get(units)
     if scale is None:
         raise C3DError(f"{path}: unknown POINT:UNITS {units!r}")
@@ -229,12 +238,16 @@ def write_c3d(path: str | Path, rec: Recording) -> None:
         raise C3DError(f"{path}: positions must be (frames, points, 3), got {pos.shape}")
     n_frames, n_points, _ = pos.shape
     if n_points == 0 or n_frames == 0:
-        raise C3DError(f"{path}: refusing to write an empty C3D ({n_frames} frames, {n_points} points)")
+        raise C3DError(
+            f"{path}: refusing to write an empty C3D ({n_frames} frames, {n_points} points)"
+        )
     if len(rec.labels) != n_points:
         raise C3DError(f"{path}: {len(rec.labels)} labels for {n_points} points")
     res = np.asarray(rec.residuals, dtype=np.float32)
     missing = np.isnan(pos[..., 0]) | (res < 0)
-    measured = np.ones(missing.shape, bool) if rec.measured is None else np.asarray(rec.measured, bool)
+    measured = (
+        np.ones(missing.shape, bool) if rec.measured is None else np.asarray(rec.measured, bool)
+    )
     block = np.zeros((n_frames, n_points, 5), np.float32)
     block[..., :3] = np.nan_to_num(pos, nan=0.0)
     r = np.clip(np.nan_to_num(res, nan=0.0), RESIDUAL_SCALE, 255 * RESIDUAL_SCALE)
@@ -296,7 +309,7 @@ def recording_frames(rec: Recording, *, points: np.ndarray | None = None):
         m = present[i]
         yield Frame(
             number=rec.first_frame + i,
-            timestamp_us=int(round(i * period_us)),
+            timestamp_us=round(i * period_us),
             positions=pos[i, m],
             ids=cols[m],
             residuals=res[i, m],

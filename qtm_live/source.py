@@ -38,6 +38,7 @@ from qtm_rt.protocol import QRTCommandException, QTMProtocol
 from qtm_live.errors import ProtocolError
 from qtm_live.frame import Frame
 from qtm_live.frame_queue import DropOldestQueue
+from qtm_live.rates import accuracy_note
 from qtm_live.rt.codec import (
     COMPONENT_NAMES,
     ComponentType,
@@ -476,7 +477,11 @@ class QtmSource:
         )
         self.state = "streaming"
         self._step = "streaming"
-        log.info("%s: streaming %s at %.1f Hz", self.name, p.components, params.frequency)
+        note = accuracy_note(params.frequency)
+        if note is None:
+            log.info("%s: streaming %s at %.1f Hz", self.name, p.components, params.frequency)
+        else:
+            log.warning("%s: streaming %s at %s", self.name, p.components, note)
         await self._watch()
 
     async def _watch(self) -> None:

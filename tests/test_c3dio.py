@@ -241,6 +241,29 @@ def test_broken_files_give_one_c3derror_naming_the_file(tmp_path, make, expected
     assert expected in msg
 
 
+@pytest.mark.parametrize(
+    ("rate", "words"),
+    [
+        (1e7, "POINT:RATE 1e+07 Hz is outside the supported 1-5000 Hz"),  # was a MemoryError
+        (5000.5, "POINT:RATE 5000.5 Hz is outside"),
+        (0.5, "POINT:RATE 0.5 Hz is outside"),
+    ],
+)
+def test_frame_rate_outside_the_supported_range_is_refused(tmp_path, rate, words):
+    path = tmp_path / "fast.c3d"
+    write_c3d(path, _recording(n_frames=3, n_points=2, rate=rate))
+    with pytest.raises(C3DError) as err:
+        read_c3d(path)
+    assert str(err.value).startswith(f"{path}: {words}")
+
+
+@pytest.mark.parametrize("rate", [1.0, 5000.0])
+def test_frame_rate_at_the_limits_is_read(tmp_path, rate):
+    path = tmp_path / "edge.c3d"
+    write_c3d(path, _recording(n_frames=3, n_points=2, rate=rate))
+    assert read_c3d(path).rate == rate
+
+
 def test_missing_file_and_directory(tmp_path):
     with pytest.raises(C3DError, match=r"nope\.c3d: cannot read"):
         read_c3d(tmp_path / "nope.c3d")

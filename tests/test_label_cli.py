@@ -185,3 +185,28 @@ def test_output_files_remove_temporaries_when_interrupted(tmp_path):
         out["-o"].write_text("half")
         raise KeyboardInterrupt
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_take_at_1e7_hz_is_one_line(capsys, tmp_path):
+    """It ended in MemoryError: the stages size their buffers by the rate."""
+    rec = read_c3d(TEST_DATA / "synth_d07_walk_floor.c3d").slice_frames(0, 5)
+    rec.rate = 1e7
+    path = tmp_path / "fast.c3d"
+    write_c3d(path, rec)
+    _refused(
+        capsys,
+        path,
+        "--assignments",
+        tmp_path / "out.csv",
+        words="fast.c3d: POINT:RATE 1e+07 Hz is outside the supported 1-5000 Hz",
+    )
+    assert not (tmp_path / "out.csv").exists()
+
+
+def test_a_take_outside_50_to_250_hz_is_labelled_with_a_warning(capsys, take, tmp_path):
+    rec = read_c3d(take)
+    rec.rate = 1000.0
+    write_c3d(take, rec)
+    code, err = _label(capsys, take, "--assignments", tmp_path / "out.csv")
+    assert code == 0
+    assert "warning: " in err and "1000 Hz: labelling accuracy is stated for 50-250 Hz only" in err

@@ -111,6 +111,18 @@ def test_names_needing_escapes_survive():
             _doc("<General><Frequency>-1</Frequency></General>"),
             "not positive",
         ),
+        (  # stages are sized by the rate: 1e7 Hz ended in MemoryError (issue 20, item 3)
+            _doc("<General><Frequency>1e7</Frequency></General>"),
+            r"General/Frequency 1e\+07 Hz is outside the supported 1-5000 Hz",
+        ),
+        (
+            _doc("<General><Frequency>0.5</Frequency></General>"),
+            "0.5 Hz is outside the supported 1-5000 Hz",
+        ),
+        (
+            _doc("<General><Frequency>nan</Frequency></General>"),
+            "nan Hz is not a finite frame rate",
+        ),
         (
             _doc("<The_3D><Labels>3</Labels><Label><Name>a</Name></Label></The_3D>"),
             "Labels says 3 but 1",

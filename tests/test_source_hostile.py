@@ -174,6 +174,11 @@ HANDSHAKE_CASES = [
         {"getparameters": encode_xml("<QTM_Parameters_Ver_1.25/>")},
         "Frequency",
     ),
+    (  # stages are sized by the rate: refused before any is built (issue 20, item 3)
+        "getparameters at 1e7 Hz",
+        {"getparameters": encode_xml(XML.format(rate=1e7))},
+        "General/Frequency 1e+07 Hz is outside the supported 1-5000 Hz",
+    ),
     ("getparameters a data packet", {"getparameters": GOOD["streamframes"]}, "not XML"),
     ("first frame never sent", {"streamframes": SILENT}, "streamframes (first frame): no answer"),
     (

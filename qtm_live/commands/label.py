@@ -7,12 +7,14 @@ end (qtm_live/outputs.py), so a failed run leaves no partial CSV and overwrites 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from qtm_live.assembly import add_pipeline_arguments, build_context, build_pipeline
 from qtm_live.c3dio import read_c3d
 from qtm_live.errors import InputFileError
 from qtm_live.offline import label_recording, write_assignments_csv, write_labelled_c3d
 from qtm_live.outputs import OutputFiles
+from qtm_live.rates import accuracy_note
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,6 +41,9 @@ def run(args: argparse.Namespace) -> int:
         rec = read_c3d(args.raw)
         if rec.n_frames == 0:
             raise InputFileError(f"{args.raw}: the take has no frames")
+        note = accuracy_note(rec.rate)
+        if note is not None:
+            print(f"warning: {args.raw}: {note}", file=sys.stderr)
         context = build_context(args, rate=rec.rate)
         pipeline = build_pipeline(args, context)
         result = label_recording(rec, pipeline, context.markerset, keep_positions=bool(args.output))

@@ -8,11 +8,11 @@ per label (`Name`, `RGBColor` decimal with red in bits 0-7, `Trajectory_Type`) a
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from qtm_live.rates import rate_error
 from qtm_live.rt.codec import PayloadError
 
 DEFAULT_VERSION = "1.25"
@@ -168,8 +168,9 @@ def parse_parameters_xml(text: str) -> TakeParameters:
             raise PayloadError(
                 f"parameters XML: General/Frequency {f.text!r} is not a number"
             ) from None
-        if not math.isfinite(frequency) or frequency <= 0:
-            raise PayloadError(f"parameters XML: General/Frequency {f.text!r} is not positive")
+        bad_rate = rate_error(frequency)
+        if bad_rate is not None:
+            raise PayloadError(f"parameters XML: General/Frequency {bad_rate}")
         ct = general.find("Capture_Time")
         if ct is not None and ct.text:
             try:
