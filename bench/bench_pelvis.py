@@ -62,14 +62,14 @@ def run_take(
     ), np.array(cost)
 
 
-def takes(quick: bool, ms, which: str = "default"):
+def takes(quick: bool, ms, which: str = "default", calibrate_real: bool = True):
     from qtm_live.synth import sets
     from qtm_live.synth.corrupt import corrupt_recording
 
-    chosen = sets.DEFAULT_SET if which == "default" else sets.HELDOUT_SET
+    chosen = sets.NAMED_SETS[which]
     specs = chosen[:3] if quick else chosen
     for spec in specs:
-        take = spec.generate()
+        take = spec.generate(ms)
         yield scenarios.from_synth(take, ms, spec.name)
         if not quick:
             # The same motion fragmented harder (0.8 s tracklets, so the pelvis reappears
@@ -89,10 +89,14 @@ def takes(quick: bool, ms, which: str = "default"):
                 ms,
                 f"{name.split('_swimmer')[0]}/corrupt{seed}",
             )
-            sc.calibration = cal
+            sc.calibration = cal if calibrate_real else None
             yield sc
             yield scenarios.from_labelled(
-                rec, ms, seed, calibration=cal, name=f"{name.split('_swimmer')[0]}/tumble{seed}"
+                rec,
+                ms,
+                seed,
+                calibration=cal if calibrate_real else None,
+                name=f"{name.split('_swimmer')[0]}/tumble{seed}",
             )
 
 
@@ -131,7 +135,14 @@ def main(argv=None) -> int:
         "--quick", action="store_true", help="3 synthetic takes and one corruption per real take"
     )
     ap.add_argument(
-        "--set", default="default", choices=("default", "heldout"), help="synthetic take set"
+        "--set",
+        default="default",
+        choices=("default", "heldout", "subjects"),
+        help="synthetic take set (subjects: held-out varied bodies of 1.2-2.0 m)",
+    )
+    ap.add_argument("--markerset", help="marker set YAML (default: swimmer21)")
+    ap.add_argument(
+        "--uncalibrated", action="store_true", help="real takes without their calibration third"
     )
     ap.add_argument(
         "--upstream", default="", help="comma-separated stages to run before pelvis (e.g. stitch)"
@@ -147,7 +158,7 @@ def main(argv=None) -> int:
     for kv in args.param:
         key, _, value = kv.partition("=")
         params[key] = float(value)
-    ms = load_markerset()
+    ms = load_markerset(args.markerset)
     upstream = [s for s in args.upstream.split(",") if s]
     print(
         f"{'take':34s} {'frames':>6s} {'found<=0.3s':>12s} {'labels ok':>10s} {'false':>7s} "
@@ -160,7 +171,7 @@ def main(argv=None) -> int:
     }
     all_delays: list[int] = []
     worst = {"found": 1.0, "right": 1.0, "false": 0.0, "h": 1.0, "b": 1.0}
-    for sc in takes(args.quick, ms, args.set):
+    for sc in takes(args.quick, ms, args.set, not args.uncalibrated):
         s, cost = run_take(sc, ms, upstream, params)
         found = f"{s.cases_found}/{s.cases} {100 * s.found_rate:5.1f}%" if s.cases else "0/0"
         print(

@@ -19,10 +19,7 @@ from qtm_live.config_io import load_yaml_model
 
 DEFAULT_MARKERSET = Path(__file__).resolve().parent.parent / "configs" / "markersets" / "swimmer21.yaml"
 
-SWIMMER21_LABELS = (
-    "LHEAD RHEAD LSHO RSHO CHST STOM SPINE LWAIST RWAIST LHIP RHIP LKNEE RKNEE "
-    "LCALF RCALF LANKLE RANKLE LELBOW RELBOW LHAND RHAND"
-).split()
+SWIMMER21_LABELS = ["LHEAD", "RHEAD", "LSHO", "RSHO", "CHST", "STOM", "SPINE", "LWAIST", "RWAIST", "LHIP", "RHIP", "LKNEE", "RKNEE", "LCALF", "RCALF", "LANKLE", "RANKLE", "LELBOW", "RELBOW", "LHAND", "RHAND"]
 
 
 class _Strict(BaseModel):
@@ -40,6 +37,9 @@ class Marker(_Strict):
     side: Literal["left", "right", "centre"]
     color: str = Field(pattern=r"^#[0-9a-fA-F]{6}$")
     tpose: tuple[float, float, float]
+    # How far labs place this marker from the T-pose position over the skin (SD, mm); None:
+    # the subject variation's default (qtm_live.synth.subject).
+    placement_sd_mm: float | None = Field(None, ge=0, le=100)
 
 
 class MarkerSet(_Strict):
@@ -50,6 +50,10 @@ class MarkerSet(_Strict):
     markers: list[Marker] = Field(min_length=1)
     bones: list[tuple[str, str]] = []
     triangles: list[tuple[str, str, str]] = []
+    # The labeller checkpoint trained for this set: a path relative to the YAML file, else the
+    # name of one shipped in qtm_live/models/. None: the shipped default (swimmer21).
+    checkpoint: str | None = None
+    source_path: str | None = Field(None, exclude=True)  # set by load_markerset
 
     @field_validator("markers")
     @classmethod
@@ -153,9 +157,30 @@ class MarkerSet(_Strict):
         return type(self).model_validate(data)
 
 
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+
+
 def load_markerset(path: str | Path | None = None) -> MarkerSet:
     """Load a marker set YAML (the bundled swimmer21 set by default)."""
-    return load_yaml_model(path or DEFAULT_MARKERSET, MarkerSet)
+    path = Path(path or DEFAULT_MARKERSET)
+    ms = load_yaml_model(path, MarkerSet)
+    return ms._rebuilt(source_path=str(path))
+
+
+def markerset_checkpoint(ms: MarkerSet) -> Path | None:
+    """The checkpoint a marker set names (None when it names none); a named file that exists
+    neither beside the YAML nor in qtm_live/models is a ConfigError naming both places."""
+    if not ms.checkpoint:
+        return None
+    from qtm_live.errors import ConfigError
+
+    here = Path(ms.source_path).parent if ms.source_path else Path.cwd()
+    for candidate in (here / ms.checkpoint, MODELS_DIR / ms.checkpoint):
+        if candidate.exists():
+            return candidate
+    raise ConfigError(
+        f"marker set {ms.name}: checkpoint {ms.checkpoint!r} found neither in {here} nor in {MODELS_DIR}"
+    )
 
 
 def triangle_angles_deg(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:

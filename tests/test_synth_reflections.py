@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from qtm_live.synth import NoiseConfig, generate_motion, read_truth
-from qtm_live.synth import truth as truth_module
 from qtm_live.synth.noise import SURFACE_Z, apply_noise
 from qtm_live.synth.stats import take_stats
 from qtm_live.synth.take import take_from_markers
@@ -108,11 +107,6 @@ def test_reproducible_under_the_same_seed(motion):
     assert ra.shape != ro.shape or not np.array_equal(ra, ro, equal_nan=True)
 
 
-@pytest.mark.xfail(
-    "reflection" not in truth_module.KINDS,
-    strict=True,
-    reason="qtm_live/synth/truth.py: 'reflection' missing from KINDS and NOISE_KINDS",
-)
 def test_truth_file_and_stats_count_reflections_as_noise(motion, tmp_path):
     take = make_take(motion, at_depth(motion, 150.0), BUSY)
     _, tpath, _ = take.write(tmp_path / "near.c3d")

@@ -160,7 +160,7 @@ def test_bad_input_names_the_problem():
     with pytest.raises(ValueError, match="unknown action 'swim'"):
         generate_take("swim", 2, seed=0)
     with pytest.raises(ValueError, match="height_mm"):
-        generate_take("roll", 2, seed=0, height_mm=1200)
+        generate_take("roll", 2, seed=0, height_mm=1000)  # supported: 1100-2100 mm
     with pytest.raises(ValueError, match="seconds"):
         generate_take(["roll", "turn"], [1, 2, 3], seed=0)
     from pydantic import ValidationError

@@ -34,7 +34,7 @@ from qtm_live.metrics import Scores, score
 
 # "empty": an all-NaN trajectory of an untrimmed export (qtm_live.synth); never present, so
 # it never enters the scores.
-NOISE_KINDS = ("ghost", "duplicate", "outlier", "extraneous", "empty")
+NOISE_KINDS = ("ghost", "duplicate", "outlier", "extraneous", "empty", "reflection")
 KINDS = ("marker", *NOISE_KINDS)
 
 

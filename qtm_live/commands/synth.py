@@ -15,7 +15,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--actions", help="comma-separated chain of actions")
     p.add_argument("--seconds", default="10", help="seconds per action, or a comma-separated list")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--height", type=float, default=1750.0, help="subject height in mm (1500-2000)")
+    p.add_argument("--height", type=float, default=None,
+                   help="subject height in mm (1100-2100; default 1750, or drawn with --subject-seed)")
+    p.add_argument("--subject-seed", type=int, default=None,
+                   help="a varied body (segment lengths, widths, marker placement, soft tissue; "
+                        "see qtm_live/synth/subject.py); default: the marker set's own body")
+    p.add_argument("--markerset", help="marker set YAML (default: bundled swimmer21)")
     p.add_argument("--rate", type=float, default=100.0, help="frame rate in Hz")
     p.add_argument("--stroke-rate", type=float, help="stroke cycles per minute (default: per action)")
     p.add_argument("--speed", type=float, help="swimming speed in m/s (default: per action)")
@@ -24,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--list", action="store_true", help="print the action names and exit")
     p.add_argument("--stats", nargs="*", metavar="TAKE.c3d",
                    help="print thesis table 5-3 rows for takes (reads X.truth.csv beside each)")
-    p.add_argument("--set", choices=["default", "heldout"], help="with --stats: a named synthetic set; "
+    p.add_argument("--set", choices=["default", "heldout", "subjects"], help="with --stats: a named synthetic set; "
                    "with -o DIR: write the set's takes into DIR")
     p.set_defaults(func=run)
 
@@ -76,10 +81,19 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("-o/--output is required")
     seconds = _floats(args.seconds, "seconds")
     noise = synth.NoiseConfig.off() if args.clean else None
+    from qtm_live.markerset import load_markerset
+
+    ms = load_markerset(args.markerset)
+    height = args.height
+    if height is None and args.subject_seed is not None:
+        from qtm_live.synth.take import subject_for
+
+        height = subject_for(ms, args.subject_seed).height_mm  # the subject's own stature
     try:
         take = synth.generate_take(actions, seconds if len(seconds) > 1 else seconds[0], args.seed,
-                                   height_mm=args.height, rate=args.rate, noise=noise,
-                                   stroke_rate=args.stroke_rate, speed=args.speed)
+                                   height_mm=1750.0 if height is None else height, rate=args.rate, noise=noise,
+                                   stroke_rate=args.stroke_rate, speed=args.speed, markerset=ms,
+                                   subject_seed=args.subject_seed)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     raw, truth, clean = take.write(args.output)
@@ -87,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{raw}: {st.frames} frames, {st.points} points ({st.valid_points} marker tracklets, "
           f"{st.noise} noise, {st.extraneous} extraneous, {st.nan_points} empty); "
           f"dropped {', '.join(take.dropped) or 'none'}; truth {truth}; clean {clean}")
+    if take.info.get("subject"):
+        print(take.info["subject"])
     return 0
 
 

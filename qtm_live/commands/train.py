@@ -16,6 +16,7 @@ from qtm_live.errors import InputFileError
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train or fine-tune the LSTM labeller")
     p.add_argument("-o", "--output", default="qtm_live/models/default.pt", help="checkpoint to write")
+    p.add_argument("--markerset", help="marker set YAML to train for (default: bundled swimmer21)")
     p.add_argument("--synth-takes", type=int, default=70, help="synthetic takes (0: none)")
     p.add_argument("--synth-seconds", type=float, default=12.0, help="length of each synthetic take")
     p.add_argument("--c3d", nargs="*", default=[], help="labelled C3D trials (the 21 marker-set labels)")
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, min(2, args.threads)))
     t0 = time.time()
-    ms = load_markerset()
+    ms = load_markerset(args.markerset)
     recs = []
     for path in args.c3d:
         try:

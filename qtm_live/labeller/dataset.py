@@ -407,7 +407,7 @@ def synth_takes(n: int, seconds: float, seed: int, markerset, *, actions_per_tak
             # the synthetic swimmer's own random training takes: 1-4 actions of any family,
             # random height, noise rates varied per take
             spec = training_spec(seed, i)
-            take = from_synth(spec.generate(), markerset)
+            take = from_synth(spec.generate(markerset), markerset)
             if np.isnan(take.pelvis[..., 0]).any(axis=1).all():
                 continue
             if clutter and i % 2 == 1:
@@ -506,15 +506,19 @@ def windows_for(takes: list[LabelledTake], k: int, norm: Normaliser, five_input:
 
 
 def synth_clean_for_stats(seed: int, markerset, n: int = 12) -> list[np.ndarray]:
-    """Clean synthetic takes over the height range, for default segment statistics."""
+    """Clean synthetic takes of varied subjects over the stature range, for default segment
+    statistics (their spread is what an uncalibrated subject may differ by)."""
     from qtm_live.synth.chain import generate_motion
     from qtm_live.synth.motions import action_names
+    from qtm_live.synth.subject import MAX_HEIGHT_MM, MIN_HEIGHT_MM
+    from qtm_live.synth.take import subject_for
 
     names = action_names()
     rng = np.random.default_rng(seed + 99)
     out = []
     for _ in range(n):
         acts = [names[j] for j in rng.choice(len(names), 2, replace=False)]
-        m = generate_motion(acts, 3.0, int(rng.integers(2**31)), height_mm=float(rng.uniform(1500, 2000)))
+        subject = subject_for(markerset, int(rng.integers(2**31)), float(rng.uniform(MIN_HEIGHT_MM, MAX_HEIGHT_MM)))
+        m = generate_motion(acts, 3.0, int(rng.integers(2**31)), markerset=markerset, subject=subject)
         out.append(m.markers)
     return out

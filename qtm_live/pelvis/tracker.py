@@ -86,6 +86,14 @@ class TrackerConfig:
     fast_side_mm: float = 6.0
     fast_angle_deg: float = 3.0
     fast_template_mm: float = 70.0
+    # An uncalibrated subject's first pelvis may be the wrong triangle (SPINE and the hips of a
+    # narrow pelvis look like a wider one). Every challenge_every frames (0: never) a tracked
+    # pelvis whose body template fits worse than template_strong_mm is challenged: a disjoint
+    # or different candidate whose template fits within challenge_ratio of its score, and
+    # challenge_gain_mm better, takes over as a new identity.
+    challenge_every: int = 0
+    challenge_ratio: float = 0.6
+    challenge_gain_mm: float = 15.0
 
 
 class _AxisVerdict:
@@ -217,6 +225,9 @@ class PelvisTracker:
             self._check_body(pos64, points, labels, label_index)
             points = [-1 if k < 0 else index_of.get(k, -1) for k in self.keys.tolist()]
             measured = sum(p >= 0 for p in points)
+        every = self.cfg.challenge_every
+        if measured == 3 and self.has_identity and every and self.t % every == 0:
+            points = self._challenge(slots, pos64, keys, points, labels, label_index)
         if self.est is not None:
             e = self.est  # est.mean(axis=0): numpy sums the three rows in order
             self.centres.append((e[0] + e[1] + e[2]) / 3.0)
@@ -446,6 +457,33 @@ class PelvisTracker:
                 best = (total, idx, delta, tri.size)
         if best is None:
             return points
+        return self._start(best, pos, keys, labels, label_index)
+
+    def _challenge(self, slots, pos, keys, points, labels, label_index) -> list[int]:
+        """The tracked triangle against the current candidates (see `challenge_every`)."""
+        _, _, score_now, _ = self._body_fit(pos, list(points), self.size)
+        if score_now <= self.cfg.template_strong_mm * self.ref.scale * self.size:
+            return points
+        slot_to_idx = {int(s): i for i, s in enumerate(slots.tolist()) if s >= 0}
+        best = None
+        for tri, axis_ok in self._candidates(slots)[:8]:
+            idx = [slot_to_idx[s] for s in tri.slots]
+            if set(idx) == set(points):
+                continue
+            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast)
+            better = (
+                score < self.cfg.challenge_ratio * score_now
+                and score_now - score > self.cfg.challenge_gain_mm * self.ref.scale
+            )
+            if ok and better and (best is None or score < best[0]):
+                best = (score, idx, delta, tri.size)
+        if best is None:
+            return points
+        self.last_full = None  # the old triangle's positions say nothing of the new one's sides
+        return self._start(best, pos, keys, labels, label_index)
+
+    def _start(self, best, pos, keys, labels, label_index) -> list[int]:
+        """A new identity from `best` = (rank, frame indices, side evidence, size)."""
         _, idx, delta, self.size = best
         s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
         value = delta / self.cfg.template_scale_mm

@@ -61,6 +61,7 @@ from qtm_live.labeller.postprocess import (
     violation_table,
 )
 from qtm_live.labeller.slots import Slots
+from qtm_live.markerset import markerset_checkpoint
 from qtm_live.session import Revision
 from qtm_live.stages.base import Stage, StageParams, register_stage
 
@@ -115,8 +116,11 @@ class LabelLstm(Stage):
     def _load(self) -> None:
         torch.set_num_threads(1)  # shared cores: one thread is faster than two contending
         p: LabelLstmParams = self.params  # type: ignore[assignment]
-        ckpt = _resolve_checkpoint(self.context.extras.get("checkpoint"), p.checkpoint)
         ms = self.context.markerset
+        ref = self.context.extras.get("checkpoint")
+        if ref is None and p.checkpoint is None:
+            ref = markerset_checkpoint(ms)  # the set's own network (None: the shipped default)
+        ckpt = _resolve_checkpoint(ref, p.checkpoint)
         if list(ckpt.labels) != list(ms.labels):
             from qtm_live.errors import ConfigError
 

@@ -32,6 +32,7 @@ from qtm_live.pelvis.reference import (
 )
 from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.tracker import PelvisTracker, TrackerConfig
+from qtm_live.pelvis.variation import spread_for
 from qtm_live.pelvis.window import point_keys
 from qtm_live.stages.base import Stage, StageContext, StageParams, register_stage
 
@@ -55,9 +56,15 @@ class PelvisParams(StageParams):
     # set plus this many near the candidate, noise was not cleaned and the checks are skipped.
     majority_axis_extra_points: int = Field(4, ge=0)
     pca_radius_mm: float = Field(1100.0, gt=0)
-    # Without a calibration the subject's size is unknown: pelvis lengths may be this much
-    # smaller or larger than the marker set's (0.85-1.15: a 1.5 m to a 2.0 m swimmer).
-    subject_size_range: tuple[float, float] = (0.85, 1.15)
+    # Without a calibration the subject is unknown: with `from_variation` the size range and
+    # the shape tolerances widen to cover the subjects of the variation model
+    # (qtm_live.pelvis.variation); `subject_size_range` overrides the size range it gives.
+    from_variation: bool = True
+    subject_size_range: tuple[float, float] | None = None
+    template_from_variation: bool = True
+    # Uncalibrated: how often a tracked pelvis that fits the body poorly is challenged by the
+    # other candidates (qtm_live.pelvis.tracker, `challenge_every`); 0 switches it off.
+    challenge_s: float = Field(0.25, ge=0)
     decoy_margin_mm: float = Field(5.0, ge=0)
     # Tracking.
     coast_s: float = Field(0.5, ge=0)
@@ -123,9 +130,20 @@ class PelvisStage(Stage):
             pca_radius_mm=p.pca_radius_mm,
         )
         self.tol = base.scaled(self.ref)
+        calibrated = self.context.calibration is not None
+        size_range = (0.85, 1.15)  # a 1.5 m to a 2.0 m swimmer: the thesis's subjects
+        template_gate, template_cap = p.template_gate_mm, p.template_cap_mm
+        if not calibrated and p.from_variation:
+            spread = spread_for(self.context.markerset)
+            self.tol = spread.widen(self.tol)
+            size_range = spread.size_range
+            if p.template_from_variation:
+                template_gate += spread.template_mm
+                # the cap weighs template against triangle: kept, so the body decides
+        if p.subject_size_range is not None:
+            size_range = tuple(p.subject_size_range)
         window = max(3, round(p.window_s * rate))
         # The short cut needs the subject's own pelvis: off without a calibration trial.
-        calibrated = self.context.calibration is not None
         fast_s = p.fast_common_s if calibrated else p.fast_uncal_common_s
         fast_frames = max(2, round(fast_s * rate)) if fast_s > 0 else 0
         if calibrated:
@@ -143,8 +161,8 @@ class PelvisStage(Stage):
             max_speed_mm_s=p.max_speed_mm_s,
             rate=rate,
             reacquire_mm=p.reacquire_mm,
-            template_cap_mm=p.template_cap_mm,
-            template_gate_mm=p.template_gate_mm,
+            template_cap_mm=template_cap,
+            template_gate_mm=template_gate,
             template_strong_mm=p.template_strong_mm,
             template_scale_mm=p.template_scale_mm,
             translation_scale_mm=p.translation_scale_mm,
@@ -152,14 +170,13 @@ class PelvisStage(Stage):
             travel_min_speed_mm_s=p.travel_min_speed_mm_s,
             travel_weight=p.travel_weight,
             use_majority_axis=p.use_majority_axis,
-            size_range=(1.0, 1.0)
-            if self.context.calibration is not None
-            else tuple(p.subject_size_range),
+            size_range=(1.0, 1.0) if calibrated else size_range,
             decoy_margin_mm=p.decoy_margin_mm,
             fast_min_common=fast_frames,
             fast_side_mm=fast_side,
             fast_angle_deg=fast_angle,
             fast_template_mm=fast_template,
+            challenge_every=0 if calibrated else round(p.challenge_s * rate),
             majority_axis_max_points=self.context.markerset.n_markers
             + p.majority_axis_extra_points,
         )

@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from qtm_live.markerset import MarkerSet
+from qtm_live.synth.subject import Subject
 
 # Segment tree in topological order: (name, parent, joint centre in the 1.75 m T-pose, mm).
 # Joint centres are placed inside the body relative to the bundled marker positions:
@@ -131,6 +132,9 @@ class Body:
     marker_offset: np.ndarray   # (markers, 3) T-pose offset from the segment's joint
     marker_normal: np.ndarray   # (markers, 3) outward surface normal in the T-pose
     foot_offset: np.ndarray     # (2 feet, 2 points, 3) heel and toe offsets from the ankle
+    subject: Subject | None = None
+    soft_amplitude: np.ndarray | None = None  # (markers,) soft-tissue mm per radian of the joint
+    soft_direction: np.ndarray | None = None  # (markers, 3) its direction in the segment
 
     @property
     def height_mm(self) -> float:
@@ -157,10 +161,20 @@ class Body:
                 org[:, s] = org[:, p] + rot[:, p] @ (self.joints[s] - self.joints[p])
         return rot, org
 
-    def markers_world(self, rot: np.ndarray, org: np.ndarray) -> np.ndarray:
-        """(F, M, 3) marker positions from segment poses."""
+    def markers_world(
+        self, rot: np.ndarray, org: np.ndarray, joint_rot: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(F, M, 3) marker positions from segment poses; with `joint_rot` (F, S, 3, 3) and a
+        varied subject, each marker also slides over its segment as its joint turns."""
         r = rot[:, self.marker_segment]  # (F, M, 3, 3)
-        return org[:, self.marker_segment] + np.einsum("fmij,mj->fmi", r, self.marker_offset)
+        placed = org[:, self.marker_segment] + np.einsum("fmij,mj->fmi", r, self.marker_offset)
+        if joint_rot is None or self.soft_amplitude is None or self.soft_direction is None:
+            return placed
+        # (R - I) u grows with the rotation angle (about 2 sin(angle / 2)): skin follows joints.
+        rel = joint_rot[:, self.marker_segment]
+        turned = np.einsum("fmij,mj->fmi", rel, self.soft_direction) - self.soft_direction
+        slide = self.soft_amplitude[None, :, None] * turned
+        return placed + np.einsum("fmij,fmj->fmi", r, slide)
 
     def normals_world(self, rot: np.ndarray) -> np.ndarray:
         """(F, M, 3) outward marker normals in the world."""
@@ -175,8 +189,44 @@ class Body:
         return np.concatenate(out, axis=1)
 
 
-def build_body(markerset: MarkerSet, height_mm: float | None = None) -> Body:
-    """The body of a subject of `height_mm` (default: the marker set's own stature)."""
+def _segment_scaling(segment: str, subject: Subject) -> np.ndarray:
+    """(3,) per-axis factors of a segment's T-pose vectors: its long axis by its length, the
+    pelvis and thorax widths by the subject's breadths, the rest by girth."""
+    axis = np.array(_AXIS[segment], float)
+    f = np.where(axis > 0, subject.length(segment), subject.girth)
+    if segment == "pelvis":
+        f[1] = subject.pelvis_width
+    elif segment == "thorax":
+        f[1] = subject.shoulder_width
+    return f
+
+
+def _varied_joints(joints: np.ndarray, parents: np.ndarray, subject: Subject) -> np.ndarray:
+    """Joint centres rebuilt down the tree with each parent segment's scaling."""
+    out = joints.copy()
+    for s, p in enumerate(parents):
+        if p >= 0:
+            out[s] = out[p] + _segment_scaling(SEGMENTS[p], subject) * (joints[s] - joints[p])
+    return out
+
+
+def _tangents(normals: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """(M, 2, 3) unit vectors spanning the skin's tangent plane at each marker."""
+    t1 = np.cross(normals, axes)
+    flat = np.linalg.norm(t1, axis=1) < 1e-6  # normal along the segment axis
+    t1[flat] = np.cross(normals[flat], [1.0, 0.0, 0.0])
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return np.stack([t1, np.cross(normals, t1)], axis=1)
+
+
+def build_body(
+    markerset: MarkerSet, height_mm: float | None = None, subject: Subject | None = None
+) -> Body:
+    """The body of a subject of `height_mm` (default: the marker set's own stature); a varied
+    `subject` (qtm_live.synth.subject) also changes segment lengths, widths and marker
+    placement, and gives the markers soft-tissue motion. Its stature wins over `height_mm`."""
+    if subject is not None:
+        height_mm = subject.height_mm
     ms = markerset if height_mm is None else markerset.scaled(height_mm)
     k = ms.reference_height_mm / REFERENCE_HEIGHT_MM
     # The marker set may be a scaled one already; joint centres follow its stature.
@@ -203,4 +253,14 @@ def build_body(markerset: MarkerSet, height_mm: float | None = None) -> Body:
             if SEGMENTS[s] in ("left_hand", "right_hand"):
                 normals[i] = (0.0, 0.0, 1.0)
     foot = np.array([[_FOOT_POINTS["heel"], _FOOT_POINTS["toe"]]] * 2, float) * k
-    return Body(ms, joints, parents, seg_idx_a, offset, normals, foot)
+    if subject is None or not subject.varied:
+        return Body(ms, joints, parents, seg_idx_a, offset, normals, foot, subject)
+    joints = _varied_joints(joints, parents, subject)
+    scaled = np.array([_segment_scaling(SEGMENTS[s], subject) for s in seg_idx_a])
+    offset = offset * scaled
+    if subject.placement_mm is not None:
+        axes = np.array([_AXIS[SEGMENTS[s]] for s in seg_idx_a], float)
+        offset += np.einsum("mk,mkj->mj", subject.placement_mm, _tangents(normals, axes))
+    foot = foot * subject.length("left_foot")
+    return Body(ms, joints, parents, seg_idx_a, offset, normals, foot, subject,
+                subject.soft_tissue_mm, subject.soft_direction)

@@ -19,6 +19,7 @@ from qtm_live.markerset import MarkerSet, load_markerset
 from qtm_live.synth import path as P
 from qtm_live.synth.body import N_JOINTS, Body, build_body, euler_to_matrix
 from qtm_live.synth.motions import ACTIONS, ActionContext
+from qtm_live.synth.subject import Subject, check_height
 
 BLEND_S = 0.6           # joint and velocity blend at an action boundary
 POOL_MARGIN_MM = 250.0  # keep every marker this far inside the pool walls and surface
@@ -75,24 +76,27 @@ def generate_motion(
     markerset: MarkerSet | None = None,
     wobble_mm: float = 0.7,
     rng: np.random.Generator | None = None,
+    subject: Subject | None = None,
 ) -> Motion:
     """Clean 21-marker trajectories of a chain of actions (no measurement noise).
 
     stroke_rate is in cycles per minute and speed in m/s (a number for every action, a list
-    with one per action, or None to draw each from the action's plausible range)."""
+    with one per action, or None to draw each from the action's plausible range). A varied
+    `subject` (qtm_live.synth.subject.draw_subject) sets the body and its stature."""
     names = parse_actions(actions)
     secs = [float(s) for s in _as_list(seconds, len(names), "seconds")]
     if any(s <= 0 for s in secs):
         raise ValueError("seconds must be positive")
-    if not 1500.0 <= height_mm <= 2000.0:
-        raise ValueError(f"height_mm {height_mm} outside the supported 1500-2000 mm")
+    if subject is not None:
+        height_mm = subject.height_mm
+    check_height(height_mm)
     if rate <= 0:
         raise ValueError("rate must be positive")
     rates = _as_list(stroke_rate, len(names), "stroke_rate")
     speeds = _as_list(speed, len(names), "speed")
     rng = rng if rng is not None else np.random.default_rng(seed)
     ms = markerset if markerset is not None else load_markerset()
-    body = build_body(ms, height_mm)
+    body = build_body(ms, height_mm, subject)
 
     start_pos = np.array([rng.uniform(-1500, 1500), rng.uniform(-3000, 3000), 2000.0])
     att0 = P.upright(rng.uniform(-np.pi, np.pi))
@@ -139,7 +143,7 @@ def generate_motion(
     root = start_pos + np.cumsum(vel, axis=0) / rate
 
     rot, org = body.segment_world(root, att, joint_rot)
-    markers = body.markers_world(rot, org)
+    markers = body.markers_world(rot, org, joint_rot)
     feet = body.feet_world(rot, org)
     offset = _place(markers, feet, root, contact, rng)
     markers += offset[:, None, :]

@@ -2,8 +2,9 @@
 
 `DEFAULT_SET` mirrors the ten underwater takes of thesis table 5-2 (one per action family,
 5-15 s each, fixed seeds); `HELDOUT_SET` covers every family again with other seeds, chains and
-heights, for the labeller's held-out test; `TRAINING_SPECS(seed)` yields endless random takes
-(all actions, free orientation, random heights, noise rates varied per take) for training.
+heights, for the labeller's held-out test; `HELDOUT_SUBJECTS_SET` is the same by ten varied
+bodies of 1.2-2.0 m; `TRAINING_SPECS(seed)` yields endless random takes (all actions, free
+orientation, random varied subjects, noise rates varied per take) for training.
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from qtm_live.markerset import MarkerSet
 from qtm_live.synth.config import NoiseConfig
 from qtm_live.synth.motions import ACTIONS
+from qtm_live.synth.subject import MAX_HEIGHT_MM, MIN_HEIGHT_MM
 from qtm_live.synth.take import SynthTake, generate_take
 
 
@@ -26,7 +29,8 @@ class TakeSpec(BaseModel):
     actions: list[str]
     seconds: list[float]
     seed: int
-    height_mm: float = Field(1750.0, ge=1500, le=2000)
+    height_mm: float = Field(1750.0, ge=MIN_HEIGHT_MM, le=MAX_HEIGHT_MM)
+    subject_seed: int | None = None  # a varied body (qtm_live.synth.subject); None: nominal
     rate: float = 100.0
     stroke_rate: float | None = None
     speed: float | None = None
@@ -36,9 +40,10 @@ class TakeSpec(BaseModel):
     def duration(self) -> float:
         return float(sum(self.seconds))
 
-    def generate(self) -> SynthTake:
+    def generate(self, markerset: MarkerSet | None = None) -> SynthTake:
         take = generate_take(self.actions, self.seconds, self.seed, height_mm=self.height_mm, rate=self.rate,
-                             noise=self.noise, stroke_rate=self.stroke_rate, speed=self.speed)
+                             noise=self.noise, stroke_rate=self.stroke_rate, speed=self.speed,
+                             markerset=markerset, subject_seed=self.subject_seed)
         take.info["name"] = self.name
         return take
 
@@ -102,8 +107,25 @@ HELDOUT_SET: list[TakeSpec] = [
 _FLOOR = ("walk_floor", "knee_bend_jump")
 
 
+def upper_noise() -> NoiseConfig:
+    """Noise at the upper end of thesis table 5-3 (its worst take): about 5 tracklets for a
+    marker, 30 noise points, a 5-marker L-frame and a dropped ankle in a 10 s take."""
+    base = NoiseConfig()
+    return _noise(
+        occlusion={"events_per_marker_s": base.occlusion.events_per_marker_s * 3.0},
+        ghosts={"per_10s": base.ghosts.per_10s * 4.0},
+        duplicates={"per_10s": base.duplicates.per_10s * 3.0},
+        outliers={"per_10s": base.outliers.per_10s * 4.0},
+        extraneous={"probability": 1.0, "n_markers": 5},
+        dropped={"markers": ["LANKLE"]},
+        jitter={"sd_mm": 1.0},
+    )
+
+
 def training_spec(seed: int, index: int = 0) -> TakeSpec:
-    """One random take: 1-4 actions of any family, a random height and varied noise rates."""
+    """One random take: 1-4 actions of any family, a random subject (stature 1100-2100 mm and
+    the body variation of qtm_live.synth.subject) and noise rates from none up to beyond the
+    worst take of thesis table 5-3."""
     rng = np.random.default_rng([int(seed), int(index)])
     swim = [a for a in ACTIONS if a not in _FLOOR]
     n = int(rng.integers(1, 5))
@@ -111,18 +133,33 @@ def training_spec(seed: int, index: int = 0) -> TakeSpec:
     if rng.random() < 0.2:
         acts.insert(0, str(rng.choice(_FLOOR)))
     secs = [float(round(rng.uniform(2.0, 6.0), 1)) for _ in acts]
-    k = lambda lo=0.3, hi=2.0: float(rng.uniform(lo, hi))
+    k = lambda lo=0.3, hi=3.0: float(rng.uniform(lo, hi))
     base = NoiseConfig()
     noise = _noise(
         occlusion={"events_per_marker_s": base.occlusion.events_per_marker_s * k()},
-        ghosts={"per_10s": base.ghosts.per_10s * k(0, 3)},
+        ghosts={"per_10s": base.ghosts.per_10s * k(0, 4)},
         duplicates={"per_10s": base.duplicates.per_10s * k(0, 3)},
-        outliers={"per_10s": base.outliers.per_10s * k(0, 3)},
-        extraneous={"probability": 0.3},
+        outliers={"per_10s": base.outliers.per_10s * k(0, 4)},
+        extraneous={"probability": 0.4},
         jitter={"sd_mm": float(rng.uniform(0.3, 1.0))},
     )
     return TakeSpec(name=f"train_{seed}_{index:05d}", actions=acts, seconds=secs,
-                    seed=int(rng.integers(2**31)), height_mm=float(round(rng.uniform(1500, 2000))), noise=noise)
+                    seed=int(rng.integers(2**31)), height_mm=float(round(rng.uniform(MIN_HEIGHT_MM, MAX_HEIGHT_MM))),
+                    subject_seed=int(rng.integers(2**31)), noise=noise)
+
+
+# Held-out subjects: the held-out chains again, each by a new varied body (subject seeds no
+# training spec draws in practice), statures spread over 1.2-2.0 m, every other take with an
+# L-frame of extraneous markers.
+HELDOUT_SUBJECTS_SET: list[TakeSpec] = [
+    spec.model_copy(update={
+        "name": spec.name.replace("h", "s", 1),
+        "subject_seed": 7001 + i,
+        "height_mm": 1200.0 + 800.0 * i / (len(HELDOUT_SET) - 1),
+        "noise": _noise(extraneous={"probability": 1.0 if i % 2 == 0 else 0.0}),
+    })
+    for i, spec in enumerate(HELDOUT_SET)
+]
 
 
 def TRAINING_SPECS(seed: int, count: int | None = None) -> Iterator[TakeSpec]:
@@ -133,10 +170,10 @@ def TRAINING_SPECS(seed: int, count: int | None = None) -> Iterator[TakeSpec]:
         i += 1
 
 
-def generate_set(specs: Iterable[TakeSpec]) -> Iterator[tuple[str, SynthTake]]:
+def generate_set(specs: Iterable[TakeSpec], markerset: MarkerSet | None = None) -> Iterator[tuple[str, SynthTake]]:
     """(name, take) for every spec, generated lazily."""
     for spec in specs:
-        yield spec.name, spec.generate()
+        yield spec.name, spec.generate(markerset)
 
 
-NAMED_SETS = {"default": DEFAULT_SET, "heldout": HELDOUT_SET}
+NAMED_SETS = {"default": DEFAULT_SET, "heldout": HELDOUT_SET, "subjects": HELDOUT_SUBJECTS_SET}

@@ -87,15 +87,33 @@ def generate_take(
     stroke_rate=None,
     speed=None,
     markerset: MarkerSet | None = None,
+    subject_seed: int | None = None,
 ) -> SynthTake:
     """A synthetic raw take of a chain of actions (names from `actions()`), reproducible from
-    `seed`. stroke_rate in cycles/min and speed in m/s (one value, one per action, or None)."""
+    `seed`. stroke_rate in cycles/min and speed in m/s (one value, one per action, or None).
+    `subject_seed` picks a varied body (qtm_live.synth.subject) of stature `height_mm`;
+    without it the marker set's own body scaled to `height_mm`."""
     ms = markerset if markerset is not None else load_markerset()
     motion_rng, noise_rng = _streams(seed)
+    subject = None if subject_seed is None else subject_for(ms, subject_seed, height_mm)
     motion = generate_motion(actions, seconds, seed, height_mm=height_mm, rate=rate,
-                             stroke_rate=stroke_rate, speed=speed, markerset=ms, rng=motion_rng)
+                             stroke_rate=stroke_rate, speed=speed, markerset=ms, rng=motion_rng,
+                             subject=subject)
     take, _ = take_from_markers(motion.markers, rate, motion.labels, noise_rng, noise, motion.normals)
     take.motion = motion
     take.info = {"actions": [s[0] for s in motion.segments], "segments": motion.segments,
-                 "seed": int(seed), "height_mm": float(height_mm)}
+                 "seed": int(seed), "height_mm": float(height_mm), "subject_seed": subject_seed,
+                 "subject": motion.body.subject.describe() if motion.body.subject else None}
     return take
+
+
+def subject_for(ms: MarkerSet, subject_seed: int, height_mm: float | None = None):
+    """The varied subject of `subject_seed` for marker set `ms` (thigh markers: more skin motion)."""
+    from qtm_live.synth.subject import DEFAULT_VARIATION, draw_subject
+
+    thigh = np.array(["thigh" in m.segment for m in ms.markers])
+    default = DEFAULT_VARIATION.placement_sd_mm
+    sd = np.array([default if m.placement_sd_mm is None else m.placement_sd_mm for m in ms.markers])
+    pelvis = np.array([m.segment == "pelvis" for m in ms.markers])
+    return draw_subject(subject_seed, ms.n_markers, height_mm, thigh_markers=thigh, placement_sd_mm=sd,
+                        pelvis_markers=pelvis)

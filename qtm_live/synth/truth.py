@@ -18,8 +18,8 @@ import numpy as np
 from qtm_live.errors import InputFileError
 from qtm_live.markerset import SWIMMER21_LABELS
 
-KINDS = ("marker", "ghost", "duplicate", "outlier", "extraneous", "empty")
-NOISE_KINDS = ("ghost", "duplicate", "outlier")
+KINDS = ("marker", "ghost", "duplicate", "outlier", "extraneous", "empty", "reflection")
+NOISE_KINDS = ("ghost", "duplicate", "outlier", "reflection")
 HEADER = ["point", "name", "kind", "label"]
 
 

@@ -1,0 +1,72 @@
+"""Pelvis tolerances from the subject variation model, and the uncalibrated detector on varied bodies."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import pytest
+
+from qtm_live.markerset import load_markerset
+from qtm_live.pelvis import scenarios
+from qtm_live.pelvis.tolerances import Tolerances
+from qtm_live.pelvis.variation import measure_spread, spread_for
+from qtm_live.stages import catalog  # noqa: F401 - registers every stage
+from qtm_live.stages.base import StageContext, build_stage
+from qtm_live.synth.sets import HELDOUT_SUBJECTS_SET
+
+MS = load_markerset()
+PELVIS = ("SPINE", "LWAIST", "RWAIST")
+
+
+def test_spread_covers_the_stature_range_and_only_widens():
+    spread = measure_spread(MS, n=120)
+    lo, hi = spread.size_range
+    assert lo < 1100 / 1750 + 0.02 and hi > 2100 / 1750 - 0.02
+    base = Tolerances()
+    wide = spread.widen(base)
+    assert wide.side_mm > base.side_mm and wide.spine_angle_deg > base.spine_angle_deg
+    assert wide.waist_angle_deg > base.waist_angle_deg
+    assert wide.sd_distance_mm == base.sd_distance_mm  # rigidity is not a subject property
+    assert 0 < spread.template_mm < 150
+
+
+def test_spread_is_computed_once_per_marker_set():
+    assert spread_for(MS) is spread_for(load_markerset())
+
+
+def _labelled_roles(spec_name: str, markerset_path=None) -> tuple[Counter, int]:
+    ms = load_markerset(markerset_path)
+    spec = next(s for s in HELDOUT_SUBJECTS_SET if s.name == spec_name)
+    take = spec.model_copy(update={"seconds": [3.0, 1.0, 1.0]}).generate(ms)
+    sc = scenarios.from_synth(take, ms, spec.name)
+    pelvis = build_stage("pelvis", {}, StageContext(markerset=ms, rate=sc.rate))
+    roles: Counter = Counter()
+    for t, frame in enumerate(sc.frames):
+        points = pelvis.step(frame).meta["pelvis"]["points"]
+        if points[0] >= 0:
+            truth = tuple(int(sc.point_truth[t][p]) if p >= 0 else -2 for p in points)
+            roles[tuple(ms.labels[x] if x >= 0 else "-" for x in truth)] += 1
+    return roles, len(sc.frames)
+
+
+def test_a_narrow_short_subject_gets_its_own_pelvis_not_spine_and_hips():
+    # Subject 7002 (1.29 m, pelvis 11 % narrow): SPINE with the two hip markers looks like a
+    # wider pelvis, and is the only candidate in the first frames. The challenge replaces it.
+    roles, n = _labelled_roles("s02_backstroke")
+    right = roles[("SPINE", "LWAIST", "RWAIST")]
+    wrong = roles[("SPINE", "RHIP", "LHIP")] + roles[("SPINE", "LHIP", "RHIP")]
+    assert right > 0.7 * n
+    assert wrong < 0.05 * n
+
+
+@pytest.mark.parametrize("markerset_path", [None, "configs/markersets/pig21.yaml"])
+def test_uncalibrated_pelvis_found_on_a_small_varied_subject(markerset_path):
+    roles, n = _labelled_roles("s01_front_crawl", markerset_path)
+    reported = sum(roles.values())
+    # a role is right, or not measured this frame ("-"): never another marker
+    wrong = sum(
+        c for r, c in roles.items() if any(x not in (want, "-") for x, want in zip(r, PELVIS))
+    )
+    full = roles[PELVIS]
+    assert reported > 0.6 * n and full > 0.5 * n
+    assert wrong <= 0.01 * reported
