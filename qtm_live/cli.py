@@ -12,13 +12,21 @@ import importlib
 import logging
 import pkgutil
 import sys
+from typing import NoReturn
 
 from qtm_live import __version__, commands
 from qtm_live.errors import QtmLiveError
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line (no usage block), like every other user mistake."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="qtm-live", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="qtm-live", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"qtm-live {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -7,7 +7,8 @@ import asyncio
 from pathlib import Path
 
 from qtm_live.assembly import build_context, build_pipeline
-from qtm_live.commands.run import add_publish_arguments, parse_speed, publish_options
+from qtm_live.commands import _args
+from qtm_live.commands.run import add_publish_arguments, publish_options
 from qtm_live.errors import ConfigError
 from qtm_live.live import run_live
 
@@ -15,9 +16,13 @@ DEMO_TAKE = Path(__file__).resolve().parents[2] / "tests" / "data" / "synth_d02_
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="replay the bundled synthetic take, label it live, serve the dashboard")
-    p.add_argument("--take", default=str(DEMO_TAKE), help="take to replay (default: bundled demo take)")
-    p.add_argument("--speed", type=parse_speed, default=1.0, help="replay speed factor or 'max'")
+    p = sub.add_parser(
+        "demo", help="replay the bundled synthetic take, label it live, serve the dashboard"
+    )
+    p.add_argument(
+        "--take", default=str(DEMO_TAKE), help="take to replay (default: bundled demo take)"
+    )
+    p.add_argument("--speed", type=_args.speed, default=1.0, help="replay speed factor or 'max'")
     p.add_argument("--config", help="pipeline config YAML")
     p.add_argument("--markerset", help=argparse.SUPPRESS)
     p.add_argument("--calibration", help="labelled trial of this subject")
@@ -28,7 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if not Path(args.take).exists():
-        raise ConfigError(f"{args.take}: demo take not found (it ships in tests/data/; regenerate with `qtm-live synth`)")
+        raise ConfigError(
+            f"{args.take}: demo take not found (it ships in tests/data/; regenerate with `qtm-live synth`)"
+        )
     context = build_context(args)
     pipeline = build_pipeline(args, context)
     options = publish_options(args, replay_path=args.take, speed=args.speed, loop=True)

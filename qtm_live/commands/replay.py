@@ -7,22 +7,9 @@ import asyncio
 import logging
 import signal
 
+from qtm_live.commands._args import listen_port, positive_seconds
+from qtm_live.commands._args import speed as parse_speed
 from qtm_live.errors import ConfigError, QtmLiveError
-
-
-def parse_speed(text: str) -> float | None:
-    """'max' -> None (as fast as the clients read), else a positive factor."""
-    if text.strip().lower() == "max":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"must be a positive number or 'max', not {text!r}"
-        ) from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number or 'max', not {text!r}")
-    return value
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("take", nargs="?", help="C3D file to replay (omit with --synthetic)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument(
-        "--port", type=int, default=22223, help="TCP port, little-endian RT (default 22223)"
+        "--port", type=listen_port, default=22223, help="TCP port, little-endian RT (default 22223)"
     )
     p.add_argument("--speed", type=parse_speed, default=1.0, help="playback factor, or 'max'")
     p.add_argument(
@@ -50,7 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="ACTIONS",
         help="serve a generated raw take of these actions (comma-separated) instead of a file",
     )
-    p.add_argument("--seconds", type=float, default=30.0, help="length of a --synthetic take (s)")
+    p.add_argument(
+        "--seconds", type=positive_seconds, default=30.0, help="length of a --synthetic take (s)"
+    )
     p.add_argument("--discovery", action="store_true", help="answer QTM discovery on UDP 22226")
     p.add_argument("--max-clients", type=int, default=10, help=argparse.SUPPRESS)
     p.set_defaults(func=run)
@@ -89,8 +78,6 @@ def load_recording(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 0 <= args.port <= 65535:
-        raise ConfigError(f"--port {args.port} is not a TCP port")
     rec = load_recording(args)
     return asyncio.run(_serve(args, rec))
 

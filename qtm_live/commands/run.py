@@ -6,58 +6,53 @@ import argparse
 import asyncio
 
 from qtm_live.assembly import add_pipeline_arguments, build_context, build_pipeline
+from qtm_live.commands import _args
 from qtm_live.errors import ConfigError
 from qtm_live.live import LiveOptions, run_live
-
-
-def parse_speed(text: str) -> float | None:
-    if text.lower() == "max":
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--speed must be a positive number or 'max', not {text!r}") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError("--speed must be positive")
-    return v
-
-
-def parse_hostport(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    if not host:
-        host, port = text, "22223"
-    try:
-        p = int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--qtm expects HOST:PORT, got {text!r}") from None
-    return host, p
 
 
 def add_publish_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("publishing")
     g.add_argument("--ws-host", default="127.0.0.1", help="WebSocket/dashboard bind address")
-    g.add_argument("--ws-port", type=int, default=8765, help="WebSocket/dashboard port (0 = any)")
+    g.add_argument(
+        "--ws-port", type=_args.listen_port, default=8765, help="WebSocket/dashboard port (0 = any)"
+    )
     g.add_argument("--token", help="require this token from WebSocket clients")
-    g.add_argument("--allow-origin", action="append", default=[], help="extra allowed browser Origin")
+    g.add_argument(
+        "--allow-origin", action="append", default=[], help="extra allowed browser Origin"
+    )
     g.add_argument("--no-ws", action="store_true", help="do not start the WebSocket server")
-    g.add_argument("--rt-out", type=int, metavar="PORT", help="republish labelled frames as a QTM RT server")
+    g.add_argument(
+        "--rt-out",
+        type=_args.listen_port,
+        metavar="PORT",
+        help="republish labelled frames as a QTM RT server",
+    )
     g.add_argument("--rt-out-host", default="127.0.0.1", help="bind address of --rt-out")
-    g.add_argument("--redis", metavar="URL", help="also publish to Redis Streams (redis://host:port)")
+    g.add_argument(
+        "--redis", metavar="URL", help="also publish to Redis Streams (redis://host:port)"
+    )
     g.add_argument("--redis-prefix", default="qtm-live", help="Redis key prefix (one per pool)")
     g.add_argument("--quiet", action="store_true", help="no per-second status line")
-    g.add_argument("--duration", type=float, help="stop after this many seconds")
+    g.add_argument("--duration", type=_args.positive_seconds, help="stop after this many seconds")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="label a live QTM RT stream (or a replayed take) and publish it")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--qtm", type=parse_hostport, metavar="HOST:PORT", help="QTM RT server")
-    src.add_argument("--replay", metavar="TAKE.c3d", help="replay this take in-process and label it")
-    p.add_argument("--speed", type=parse_speed, default=1.0, help="replay speed factor or 'max'")
+    src.add_argument("--qtm", type=_args.host_port, metavar="HOST:PORT", help="QTM RT server")
+    src.add_argument(
+        "--replay", metavar="TAKE.c3d", help="replay this take in-process and label it"
+    )
+    p.add_argument("--speed", type=_args.speed, default=1.0, help="replay speed factor or 'max'")
     p.add_argument("--loop", action="store_true", help="replay: start over at the end")
     p.add_argument("--corrupt", action="store_true", help="replay: apply the synthetic noise model")
     p.add_argument("--seed", type=int, default=0, help="replay: corruption seed")
-    p.add_argument("--components", default="3dnolabelsres", choices=["3dnolabelsres", "3dnolabels", "3dres", "3d"])
+    p.add_argument(
+        "--components",
+        default="3dnolabelsres",
+        choices=["3dnolabelsres", "3dnolabels", "3dres", "3d"],
+    )
     p.add_argument("--exit-at-end", action="store_true", help="stop when the take ends")
     add_pipeline_arguments(p)
     add_publish_arguments(p)
@@ -67,7 +62,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def publish_options(args: argparse.Namespace, **source: object) -> LiveOptions:
     """LiveOptions from the publishing arguments (shared with `demo`) plus source settings."""
     if args.ws_host not in ("127.0.0.1", "localhost", "::1") and not args.token and not args.no_ws:
-        print(f"warning: serving on {args.ws_host} without --token: anyone who can reach it can read the stream")
+        print(
+            f"warning: serving on {args.ws_host} without --token: anyone who can reach it can read the stream"
+        )
     return LiveOptions(
         ws=not args.no_ws,
         ws_host=args.ws_host,

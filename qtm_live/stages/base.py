@@ -23,9 +23,10 @@ from qtm_live.markerset import MarkerSet, load_markerset
 
 
 class StageParams(BaseModel):
-    """Base of every stage's parameter model: strict, so a typo in config is an error."""
+    """Base of every stage's parameter model: strict, so a typo in config is an error, and
+    finite, so that `inf` cannot pass a range check (it passes gt=0) and disable a stage."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 @dataclass
@@ -85,7 +86,9 @@ def register_stage(cls: type[Stage]) -> type[Stage]:
     return cls
 
 
-def build_stage(name: str, params: dict[str, Any] | None, context: StageContext, where: str = "") -> Stage:
+def build_stage(
+    name: str, params: dict[str, Any] | None, context: StageContext, where: str = ""
+) -> Stage:
     """Build a registered stage from its config dict; errors name the stage and the key."""
     from qtm_live.stages import catalog  # noqa: F401 - imports every stage module
 
