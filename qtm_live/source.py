@@ -63,7 +63,10 @@ class SourceParams(BaseModel):
     version: str = "1.25"
     connect_timeout: float = Field(default=3.0, gt=0)
     command_timeout: float = Field(default=3.0, gt=0)
-    silence_timeout: float = Field(default=2.0, gt=0)  # no frame while a take should run
+    # No frame for this long while a take should run: the server is gone. Never less than
+    # `silence_periods` frame periods of the stream itself, so a slow take is not "silent".
+    silence_timeout: float = Field(default=2.0, gt=0)
+    silence_periods: float = Field(default=3.0, gt=0)
     backoff_initial: float = Field(default=0.2, gt=0)
     backoff_max: float = Field(default=5.0, gt=0)
     backoff_jitter: float = Field(default=0.25, ge=0, le=1)
@@ -487,6 +490,8 @@ class QtmSource:
     async def _watch(self) -> None:
         """Return when the connection is lost or silent; stay while the take is just over."""
         p = self.params
+        rate = self.parameters.frequency if self.parameters is not None else None
+        limit = max(p.silence_timeout, p.silence_periods / rate) if rate else p.silence_timeout
         tick = min(0.05, p.silence_timeout / 4)
         while not self._lost.is_set():
             try:
@@ -499,7 +504,7 @@ class QtmSource:
                 self._last_packet_ns = time.perf_counter_ns()
             elif self._take_running:
                 silent = (time.perf_counter_ns() - self._last_packet_ns) / 1e9
-                if silent > p.silence_timeout:
+                if silent > limit:
                     raise TimeoutError(f"no frame for {silent:.1f} s while streaming")
             if not self._conn.has_transport():
                 break

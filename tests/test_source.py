@@ -41,8 +41,14 @@ class CollectSink:
 
 
 def _params(port: int, **kw) -> SourceParams:
-    base = dict(port=port, connect_timeout=1.0, command_timeout=1.0, silence_timeout=0.5,
-                backoff_initial=0.05, backoff_max=0.3)
+    base = {
+        "port": port,
+        "connect_timeout": 1.0,
+        "command_timeout": 1.0,
+        "silence_timeout": 0.5,
+        "backoff_initial": 0.05,
+        "backoff_max": 0.3,
+    }
     base.update(kw)
     return SourceParams(**base)
 
@@ -64,9 +70,15 @@ async def _run_until(cond, source, runtime, timeout=8.0):
 def _setup(port, **kw):
     source = QtmSource(_params(port, **kw))
     sink = CollectSink()
-    runtime = Runtime(Pipeline([PassThrough()]), [sink], load_markerset(), stats_interval=0.2,
-                      source_state=lambda: source.state, source_drops=source.drops,
-                      on_decoded=lambda f: source.note_frame_number(f.number))
+    runtime = Runtime(
+        Pipeline([PassThrough()]),
+        [sink],
+        load_markerset(),
+        stats_interval=0.2,
+        source_state=lambda: source.state,
+        source_drops=source.drops,
+        on_decoded=lambda f: source.note_frame_number(f.number),
+    )
     return source, sink, runtime
 
 
@@ -182,7 +194,9 @@ async def test_every_restart_resumes_fast_backoff_reset_by_a_streamed_connection
     a streamed connection, so each restart waited for an ever longer backoff step."""
     fake = await FakeQtm(rate=200.0).start()
     port = fake.port
-    source, sink, runtime = _setup(port, backoff_initial=0.2, backoff_max=5.0, fast_retry_interval=0.1)
+    source, sink, runtime = _setup(
+        port, backoff_initial=0.2, backoff_max=5.0, fast_retry_interval=0.1
+    )
     src_task = asyncio.create_task(source.run())
     rt_task = asyncio.create_task(runtime.run(source.queue))
     resumed = []
@@ -213,8 +227,15 @@ async def test_every_restart_resumes_fast_backoff_reset_by_a_streamed_connection
 
 
 def test_retry_delay_fast_after_streaming_then_backoff_from_its_first_step():
-    s = QtmSource(SourceParams(backoff_initial=0.2, backoff_max=5.0, backoff_jitter=0.25,
-                               fast_retry_interval=0.1, fast_retry_window=5.0))
+    s = QtmSource(
+        SourceParams(
+            backoff_initial=0.2,
+            backoff_max=5.0,
+            backoff_jitter=0.25,
+            fast_retry_interval=0.1,
+            fast_retry_window=5.0,
+        )
+    )
     assert 0.15 <= s.retry_delay(1, now=0.0) <= 0.25  # never streamed: the usual backoff
     s.lost_at = 100.0
     assert s.retry_delay(1, now=100.0) == 0.0  # a stream just ended: at once
@@ -263,15 +284,41 @@ async def test_lossless_backpressure_is_not_taken_for_silence():
     source = QtmSource(_params(port[0], lossless=True, queue_size=32, silence_timeout=0.5))
     sink = SlowSink(slow_frames=30, seconds=0.1)
     # a monitor stage, as in the default pipeline: the loop yields after publishing each frame
-    runtime = Runtime(Pipeline([PassThrough()], monitors=[PassThrough()]), [sink], load_markerset(),
-                      stats_interval=0.2, source_state=lambda: source.state, source_drops=source.drops,
-                      on_decoded=lambda f: source.note_frame_number(f.number),
-                      after_item=source.resume_if_drained)
+    runtime = Runtime(
+        Pipeline([PassThrough()], monitors=[PassThrough()]),
+        [sink],
+        load_markerset(),
+        stats_interval=0.2,
+        source_state=lambda: source.state,
+        source_drops=source.drops,
+        on_decoded=lambda f: source.note_frame_number(f.number),
+        after_item=source.resume_if_drained,
+    )
     try:
         await _run_until(lambda: len(sink.frames) >= 60, source, runtime, timeout=15.0)
     finally:
-        stop._loop.call_soon_threadsafe(stop.set)  # noqa: SLF001 - the server thread's loop
+        stop._loop.call_soon_threadsafe(stop.set)
         thread.join(5)
     numbers = [f.number for f in sink.frames]
     assert source.reconnects == 0 and len(sink.sessions) == 1, source.drops()
     assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # lossless: none lost
+
+
+async def test_a_slow_stream_is_not_taken_for_silence():
+    """At 1 Hz every frame period is longer than a 0.4 s silence timeout: before the fix the
+    source reconnected after every frame. The limit is now at least 3 frame periods."""
+    fake = await FakeQtm(rate=1.0).start()
+    source, sink, runtime = _setup(fake.port, silence_timeout=0.4)
+    await _run_until(lambda: len(sink.frames) >= 3, source, runtime, timeout=6.0)
+    await fake.close()
+    assert source.connection_failures == 0 and fake.connections == 1, source.last_error
+
+
+async def test_a_slow_stream_that_stops_is_still_detected():
+    fake = await FakeQtm(mode="silent_after", after=2, rate=5.0).start()
+    source, _sink, runtime = _setup(fake.port, silence_timeout=0.2)
+    t0 = time.monotonic()
+    await _run_until(lambda: source.connection_failures >= 1, source, runtime, timeout=6.0)
+    await fake.close()
+    assert "no frame for" in source.last_error
+    assert time.monotonic() - t0 < 0.4 + 3 / 5.0 + 1.0  # 2 frames, then 3 periods of 0.2 s
