@@ -35,6 +35,13 @@ def run(args: argparse.Namespace) -> int:
     from qtm_live.geometry.offline import label_take
 
     ms = load_markerset(args.markerset)
+    from qtm_live.geometry.live import missing_roles
+
+    if missing_roles(ms):
+        raise InputFileError(
+            f"{args.markerset}: the geometry labeller needs the swimmer roles; marker set {ms.name} "
+            f"lacks {', '.join(missing_roles(ms))}"
+        )
     raw_path = Path(args.raw)
     out = Path(args.output)
     if out.resolve() == raw_path.resolve():

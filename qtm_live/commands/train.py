@@ -117,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
                  "c3d": list(args.c3d), "c3d_copies": args.c3d_copies,
                  "track_frames": len(tw.feats), "init": args.init},
         "seed": args.seed,
+        "markerset": ms.name,
         "seconds_total": round(time.time() - t0, 1),
         "seconds_training": round(res.seconds, 1),
         "best_epoch": res.best_epoch,

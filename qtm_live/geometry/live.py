@@ -49,6 +49,21 @@ class LiveTarget:
     plane_tol: float
 
 
+def chain_roles() -> set[str]:
+    """Every marker name the geometry chain reasons about (the swimmer roles of thesis ch. 4)."""
+    names = set(PELVIS)
+    for targets, refs in LIVE_CHAIN:
+        names.update(targets)
+        for t in targets:
+            names.update(r for r, _ in refs[t])
+    return names
+
+
+def missing_roles(markerset) -> list[str]:
+    """The chain's roles a marker set lacks (the geometry labeller needs them all)."""
+    return sorted(chain_roles() - set(markerset.labels))
+
+
 class FrameChain:
     """Per-frame chain built once from the reference (all tolerances fixed at construction)."""
 

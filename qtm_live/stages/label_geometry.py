@@ -16,15 +16,18 @@ the context's calibration trial, else the synthetic swimmer's range of motion (o
 
 from __future__ import annotations
 
+import logging
 from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
 from qtm_live.frame import Frame
-from qtm_live.geometry.live import FrameChain
+from qtm_live.geometry.live import FrameChain, missing_roles
 from qtm_live.geometry.reference import Reference
 from qtm_live.stages.base import Stage, StageParams, register_stage
+
+log = logging.getLogger(__name__)
 
 
 class GeometryLabelParams(StageParams):
@@ -46,6 +49,14 @@ class GeometryLabelStage(Stage):
         ms = self.context.markerset
         self.n_markers = ms.n_markers
         rate = float(self.context.rate)
+        self.missing = missing_roles(ms)
+        if self.missing:
+            # A marker set without the swimmer roles the chain reasons about: no cross-check.
+            if not getattr(self, "_told", False):
+                log.warning("label_geometry: marker set %s lacks %s: the geometry cross-check is off",
+                            ms.name, ", ".join(self.missing))
+                self._told = True
+            return
         if self.context.calibration is not None:
             self.ref = Reference.from_calibration(ms, self.context.calibration)
             self._sized = True
@@ -78,6 +89,8 @@ class GeometryLabelStage(Stage):
 
     def step(self, frame: Frame) -> Frame:
         p: GeometryLabelParams = self.params  # type: ignore[assignment]
+        if self.missing:
+            return frame
         self._t += 1
         usable = frame.flags == 0
         pel = frame.meta.get("pelvis") or {}
