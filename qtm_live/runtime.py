@@ -11,13 +11,14 @@ import asyncio
 import logging
 import time
 from collections import deque
+from collections.abc import Callable, Iterable
 from dataclasses import replace
-from typing import Callable, Iterable
 
 import numpy as np
 
 from qtm_live.frame import Frame
 from qtm_live.frame_queue import DropOldestQueue
+from qtm_live.log_limit import LimitedLog
 from qtm_live.markerset import MarkerSet
 from qtm_live.pipeline import Pipeline
 from qtm_live.session import Revision, SessionInfo, Sink, Stats
@@ -51,7 +52,7 @@ class Runtime:
         *,
         stats_interval: float = 1.0,
         source_state: Callable[[], str] = lambda: "unknown",
-        source_drops: Callable[[], dict[str, int]] = lambda: {},
+        source_drops: Callable[[], dict[str, int]] = dict,
         on_stats: Callable[[Stats], None] | None = None,
         on_decoded: Callable[[Frame], None] | None = None,
         after_item: Callable[[], None] | None = None,
@@ -67,6 +68,11 @@ class Runtime:
         self.on_decoded = on_decoded
         self.after_item = after_item
         self.decode_errors = 0
+        # what can fail on every frame is logged at most once a second, with a count
+        self._log_decode_failed = LimitedLog(log)
+        self._log_frame_failed = LimitedLog(log)
+        self._log_monitor_failed = LimitedLog(log)
+        self._log_sink_failed = LimitedLog(log)
         self.session: SessionInfo | None = None
         self.frames_in = RateMeter()
         self.frames_out = RateMeter()
@@ -106,7 +112,9 @@ class Runtime:
         except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the live loop
             self.frames_failed += 1
             self.last_error = f"frame {frame.number}: {type(exc).__name__}: {exc}"
-            log.exception("pipeline failed on frame %d; frame skipped", frame.number)
+            self._log_frame_failed.exception(
+                "pipeline failed on frame %d; frame skipped", frame.number
+            )
             return None
         self.frames_done += 1
         self.frames_out.tick(out.emitted_ns)
@@ -126,7 +134,7 @@ class Runtime:
         try:
             watched = self.pipeline.observe(out)
         except Exception:  # noqa: BLE001 - a failing monitor must not stop labelling
-            log.exception("monitor stage failed on frame %d", out.number)
+            self._log_monitor_failed.exception("monitor stage failed on frame %d", out.number)
             return
         if watched is not None:
             self._note_disagreement(watched)
@@ -140,7 +148,7 @@ class Runtime:
         try:
             fn(arg)
         except Exception:  # noqa: BLE001 - a broken sink must not take the pipeline down
-            log.exception("sink %r failed", fn)
+            self._log_sink_failed.exception("sink %r failed", fn)
 
     # -- stats ---------------------------------------------------------------------------
     def stats(self) -> Stats:
@@ -214,7 +222,7 @@ class Runtime:
         except Exception as exc:  # noqa: BLE001 - a malformed packet is counted, not fatal
             self.decode_errors += 1
             self.last_error = f"undecodable packet: {exc}"
-            log.warning("dropped an undecodable data packet: %s", exc)
+            self._log_decode_failed.warning("dropped an undecodable data packet: %s", exc)
             return None
         if self.on_decoded is not None:
             self.on_decoded(frame)
