@@ -77,6 +77,7 @@ class ReplayServer:
         max_clients: int = 10,
         send_buffer_limit: int = SEND_BUFFER_LIMIT,
         stall_timeout_s: float = 2.0,
+        idle_timeout_s: float = 10.0,
         on_client: Callable[[str], None] | None = None,
     ) -> None:
         self.source = source
@@ -86,6 +87,10 @@ class ReplayServer:
         self.max_clients = max_clients
         self.send_buffer_limit = send_buffer_limit
         self.stall_timeout_s = stall_timeout_s
+        # A connection that sends no command this long after connecting is closed: otherwise
+        # max_clients idle sockets lock every real client out. After its first command a
+        # client may stay silent for ever (a streaming client sends nothing).
+        self.idle_timeout_s = idle_timeout_s
         self.on_client = on_client or (lambda line: log.info("%s", line))
         self.player = Player(source, self, speed=speed, loop=loop)
         self.clients: set[ClientSession] = set()
@@ -189,13 +194,23 @@ class ReplayServer:
             f"client {client.name} connected ({len(self.clients)} of {self.max_clients})"
         )
         reason = "closed by client"
+        loop = asyncio.get_running_loop()
+        deadline: float | None = loop.time() + self.idle_timeout_s  # None once it has spoken
         try:
             client.send(conv.welcome())
             while not client.closed:
-                data = await reader.read(65536)
+                if deadline is None:
+                    data = await reader.read(65536)
+                else:
+                    try:
+                        data = await asyncio.wait_for(reader.read(65536), deadline - loop.time())
+                    except TimeoutError:
+                        reason = f"no command in {self.idle_timeout_s:g} s"
+                        break
                 if not data:
                     break
                 for action in conv.receive_data(data):
+                    deadline = None
                     self._execute(client, action)
                     if client.closed:
                         break

@@ -164,6 +164,45 @@ async def test_idle_client_that_never_reads_or_sends_is_harmless(server):
     idle_w.close()
 
 
+async def test_idle_connections_cannot_lock_out_real_clients():
+    """max_clients sockets that connect and never send a command locked out every real
+    client for ever; now each is closed idle_timeout_s after connecting (issue 20, item 6)."""
+    take = ReplayTake.from_recording(mixed_recording())
+    async with ReplayServer(
+        take, port=0, speed=20.0, loop=True, max_clients=3, idle_timeout_s=0.4
+    ) as srv:
+        idle = [await RawClient.connect(srv.port) for _ in range(2)]
+        talker = await RawClient.connect(srv.port)
+        assert (await talker.packet()).text == "QTM RT Interface connected"
+        assert (await talker.ask("version 1.25")).text == "Version set to 1.25"
+        late = await RawClient.connect(srv.port)
+        assert "Max number of clients" in (await late.packet()).text  # full: refused at once
+        await late.close()
+        for c in idle:
+            assert (await c.packet()).text == "QTM RT Interface connected"
+        for c in idle:  # then closed, one idle timeout after connecting
+            with pytest.raises(EOFError):
+                await c.packet(timeout=2.0)
+        await wait_for(lambda: len(srv.clients) == 1)
+        await asyncio.sleep(0.5)  # the client that spoke stays, silent or not
+        assert (await talker.ask("qtmversion")).text.startswith("QTM Version")
+        assert len(await healthy_stream(srv.port, n=5)) >= 5  # a real client gets in
+        await talker.close()
+
+
+async def test_a_client_trickling_half_a_command_is_idle_too():
+    take = ReplayTake.from_recording(mixed_recording())
+    async with ReplayServer(take, port=0, speed=20.0, idle_timeout_s=0.3) as srv:
+        c = await RawClient.connect(srv.port)
+        await c.packet()  # welcome
+        half = encode_command("version 1.25")[:6]
+        c.writer.write(half[:3])
+        await asyncio.sleep(0.2)
+        c.writer.write(half[3:])
+        with pytest.raises(EOFError):
+            await c.packet(timeout=2.0)
+
+
 def _tiny_socket(port: int) -> socket.socket:
     """A client socket with a tiny receive buffer, so that not reading fills it quickly."""
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
