@@ -16,7 +16,9 @@ Security, checked during the opening handshake, before any data is sent:
   * incoming messages are limited to MAX_INCOMING bytes (clients have nothing to send);
   * binding to a non-loopback address happens only when asked, with a warning if no token.
 Compression is off: permessage-deflate would compress every frame once per client, undoing
-the hub's serialise-once fan-out.
+the hub's serialise-once fan-out. Only GET (and HEAD, for the static files) is answered; other
+methods get 405. Closing waits at most CLOSE_TIMEOUT for each client's closing handshake, so
+stalled clients cannot hold up the exit (websockets' default is 10 s).
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ log = logging.getLogger(__name__)
 DEFAULT_DASHBOARD = Path(__file__).resolve().parent / "dashboard"
 STREAM_PATH = "/stream"
 MAX_INCOMING = 4096
+MAX_REQUEST_LINE = 8192  # websockets' own limit on a request line
+CLOSE_TIMEOUT = 1.0  # seconds a client gets to answer our close frame before it is dropped
 # Only these parts of node_modules/three are served (the ES module build and the addons).
 THREE_PREFIX = "/vendor/three/"
 THREE_ALLOWED = ("build/", "examples/jsm/")
@@ -84,6 +88,40 @@ def _single(headers: Headers, name: str) -> str | None:
     return values[0] if values else None
 
 
+class _Connection(ServerConnection):
+    """Answers a request of any method but GET/HEAD with 405 itself: websockets' parser drops a
+    request with a body (POST, PUT) without a response, before `process_request` is called."""
+
+    _request_head = b""
+    _method_checked = False
+
+    def data_received(self, data: bytes) -> None:
+        if not self._method_checked:
+            self._request_head += data
+            end = self._request_head.find(b"\r\n")
+            if end < 0 and len(self._request_head) < MAX_REQUEST_LINE:
+                return
+            self._method_checked = True
+            data, self._request_head = self._request_head, b""
+            method = data[: end if end >= 0 else len(data)].split(b" ", 1)[0]
+            if method not in (b"GET", b"HEAD"):
+                body = f"{method.decode('ascii', 'replace')[:16]} not allowed\n".encode()
+                self.transport.write(
+                    b"HTTP/1.1 405 Method Not Allowed\r\nAllow: GET, HEAD\r\n"
+                    b"Content-Type: text/plain; charset=utf-8\r\n"
+                    b"Content-Length: %d\r\nConnection: close\r\n\r\n%s" % (len(body), body)
+                )
+                self.transport.close()
+                return
+        super().data_received(data)
+
+
+def _not_allowed(conn: ServerConnection, method: str, allow: str) -> Response:
+    response = conn.respond(http.HTTPStatus.METHOD_NOT_ALLOWED, f"{method} not allowed\n")
+    response.headers["Allow"] = allow
+    return response
+
+
 class StreamServer(SinkServer):
     """WebSocket stream + dashboard on one port. `sink` is the runtime's Sink (after start)."""
 
@@ -110,6 +148,7 @@ class StreamServer(SinkServer):
         self._sink: HubSink | None = None
         self._stats_task: asyncio.Task[None] | None = None
         self._cache: dict[Path, tuple[float, bytes]] = {}
+        self._connections: set[ServerConnection] = set()  # open streams, to drop on close
         self._loopback = is_loopback(host)
         self._allowed_hosts = LOOPBACK_NAMES | {
             _hostname(urlsplit(o).netloc) for o in self.allowed_origins
@@ -136,6 +175,8 @@ class StreamServer(SinkServer):
             compression=None,
             max_size=MAX_INCOMING,
             server_header=None,
+            close_timeout=CLOSE_TIMEOUT,
+            create_connection=_Connection,
         )
         self._stats_task = asyncio.create_task(
             self.hub.run_stats(self.stats_interval), name="ws-stats"
@@ -153,7 +194,15 @@ class StreamServer(SinkServer):
             self._stats_task = None
         if self._server is not None:
             self._server.close()
-            await self._server.wait_closed()
+            closed = asyncio.ensure_future(self._server.wait_closed())
+            try:
+                await asyncio.wait_for(asyncio.shield(closed), CLOSE_TIMEOUT)
+            except TimeoutError:
+                # A client that does not read blocks the close frame itself (websockets'
+                # close timeout only starts once the frame is out): drop those connections.
+                for conn in list(self._connections):
+                    conn.transport.abort()
+                await closed
             self._server = None
 
     @property
@@ -193,12 +242,22 @@ class StreamServer(SinkServer):
             return conn.respond(http.HTTPStatus.BAD_REQUEST, f"{exc}\n")
         if self._loopback and _hostname(host_header) not in self._allowed_hosts:
             return conn.respond(http.HTTPStatus.FORBIDDEN, f"Host {host_header!r} not allowed\n")
+        method = getattr(request, "method", "GET").upper()  # websockets < 14 parses GET only
         if parts.path != STREAM_PATH:
+            if method not in ("GET", "HEAD"):
+                return _not_allowed(conn, method, "GET, HEAD")
             if "upgrade" in request.headers.get("Connection", "").lower():
                 return conn.respond(
                     http.HTTPStatus.NOT_FOUND, f"no WebSocket at {parts.path}; use {STREAM_PATH}\n"
                 )
-            return self._static(conn, parts.path)
+            response = self._static(conn, parts.path)
+            if method == "HEAD":  # the GET's headers (its Content-Length too), no body
+                response = Response(
+                    response.status_code, response.reason_phrase, response.headers, b""
+                )
+            return response
+        if method != "GET":
+            return _not_allowed(conn, method, "GET")
 
         query = parse_qs(parts.query)
         if self.token and not self._token_ok(auth, query):
@@ -291,6 +350,7 @@ class StreamServer(SinkServer):
         rate = getattr(conn, "stream_rate", None)
         client = self.hub.add_client(rate, name=str(conn.remote_address))
         reader = asyncio.create_task(self._discard_incoming(conn, client))
+        self._connections.add(conn)
         try:
             while True:
                 payload = await self.hub.next_message(client)
@@ -300,6 +360,7 @@ class StreamServer(SinkServer):
         except ConnectionClosed:
             pass
         finally:
+            self._connections.discard(conn)
             self.hub.remove_client(client)
             reader.cancel()
 

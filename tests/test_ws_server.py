@@ -361,3 +361,57 @@ async def test_non_loopback_bind_warns_without_token(caplog):
     assert quiet.warnings == []
     with pytest.raises(RuntimeError, match="after `await start"):
         _ = StreamServer().sink
+
+
+async def http_raw(port: int, request: bytes) -> tuple[int, dict[str, str], bytes]:
+    """Status, headers and whatever body arrives before the server closes."""
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    writer.write(request)
+    head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), 5)
+    body = await asyncio.wait_for(reader.read(), 5)
+    writer.close()
+    lines = head.decode().split("\r\n")
+    headers = dict(line.split(": ", 1) for line in lines[1:] if ": " in line)
+    return int(lines[0].split()[1]), headers, body
+
+
+async def test_head_has_no_body_and_other_methods_get_405(server, caplog):
+    """HEAD sent the whole page, and POST was served like GET (issue 20, item 6)."""
+    host = b"Host: 127.0.0.1:%d\r\n" % server.port
+    status, headers, body = await http_raw(server.port, b"GET / HTTP/1.1\r\n" + host + b"\r\n")
+    assert status == 200 and len(body) == int(headers["Content-Length"]) > 0
+    page_length = headers["Content-Length"]
+    status, headers, body = await http_raw(server.port, b"HEAD / HTTP/1.1\r\n" + host + b"\r\n")
+    assert status == 200 and body == b"" and headers["Content-Length"] == page_length
+    for method in (b"POST", b"PUT", b"DELETE"):
+        request = method + b" / HTTP/1.1\r\n" + host + b"Content-Length: 3\r\n\r\nabc"
+        status, headers, _ = await http_raw(server.port, request)
+        assert status == 405 and headers["Allow"] == "GET, HEAD", method
+    request = b"POST /stream HTTP/1.1\r\n" + host + b"Content-Length: 0\r\n\r\n"
+    status, headers, _ = await http_raw(server.port, request)
+    assert status == 405 and headers["Allow"].startswith("GET")
+    assert not [r for r in caplog.records if r.levelno >= logging.ERROR]
+    async with connect(server.ws_url) as ws:  # the stream itself still opens
+        assert (await recv_json(ws))["type"] == "session"
+
+
+async def test_close_is_quick_with_stalled_clients_connected(ms):
+    """Exit took 10.5 s with stalled WebSocket clients (18.6 s here with these three): the
+    close frame itself could not be sent, and websockets' close timeout only starts after it."""
+    srv = StreamServer("127.0.0.1", 0, client_queue=16, stats_interval=3600)
+    await srv.start()
+    srv.sink.on_session(SessionInfo(markerset=ms, rate=100.0, source="t"))
+    clients = [await connect(srv.ws_url, max_queue=1, max_size=None) for _ in range(3)]
+    template = labelled_frames(ms, 1, n_ghosts=600)[0]  # ~20 kB per frame
+    for k in range(400):  # ~8 MB per client: far more than the socket buffers hold
+        srv.sink.on_frame(template.evolve(number=k, timestamp_us=k * 10_000))
+        if k % 16 == 0:
+            await asyncio.sleep(0.01)
+    await asyncio.sleep(0.2)
+    assert all(c.dropped > 0 for c in srv.hub.clients)  # every client is stalled
+    t0 = time.monotonic()
+    await srv.close()
+    took = time.monotonic() - t0
+    for c in clients:
+        c.transport.abort()
+    assert took < 2.5, f"close took {took:.1f} s"
