@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from qtm_live.c3dio import Recording, read_c3d
-from qtm_live.errors import C3DError, ConfigError
+from qtm_live.calibration import Calibration
+from qtm_live.calibration import load_calibration as _load_calibration
+from qtm_live.errors import ConfigError
 from qtm_live.markerset import MarkerSet, load_markerset
 from qtm_live.pipeline import Pipeline, load_pipeline_config
 from qtm_live.stages.base import StageContext
@@ -15,19 +17,27 @@ from qtm_live.stages.base import StageContext
 def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="pipeline config YAML (default: configs/pipeline.yaml)")
     p.add_argument("--markerset", help="marker set YAML (default: bundled swimmer21)")
-    p.add_argument("--calibration", help="labelled trial (C3D with the marker-set labels) of this subject")
-    p.add_argument("--checkpoint", help="labeller checkpoint (e.g. from `qtm-live calibrate`; default: shipped)")
+    p.add_argument(
+        "--calibration",
+        help="this subject's calibration: a labelled trial (C3D with the marker-set "
+        "labels; static, partial or without a whole-pelvis frame will do) or a saved YAML "
+        "(`qtm-live calibrate --save-calibration`)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        help="labeller checkpoint (e.g. from `qtm-live calibrate`; default: shipped)",
+    )
 
 
-def load_calibration(path: str | Path, markerset: MarkerSet) -> Recording:
-    rec = read_c3d(path)
-    try:
-        return rec.select_points(markerset.labels)
-    except KeyError as exc:
-        raise C3DError(
-            f"{path}: calibration trial lacks marker-set label {exc.args[0]!r} "
-            f"(it needs all of: {' '.join(markerset.labels)})"
-        ) from None
+def load_calibration(path: str | Path, markerset: MarkerSet, stream=None) -> Calibration:
+    """The subject's calibration from a labelled trial or a saved YAML; what it had to assume
+    (markers missing, a pelvis never whole, a static trial) is said in one line on `stream`
+    (stderr by default)."""
+    cal = _load_calibration(path, markerset)
+    line = cal.summary()
+    if line:
+        print(line, file=stream or sys.stderr, flush=True)
+    return cal
 
 
 def build_context(args: argparse.Namespace, rate: float = 100.0) -> StageContext:

@@ -38,10 +38,10 @@ def test_fine_tuning_changes_the_weights_within_budget(shared_c3d):
     assert ck.record["calibration"]["seconds"] < 60
 
 
-def test_missing_labels_are_named():
+def test_a_trial_with_nothing_usable_is_one_error_naming_it():
     rec = Recording(labels=["LHEAD", "RHEAD"], rate=100.0, positions=np.zeros((5, 2, 3), np.float32),
                     residuals=np.zeros((5, 2), np.float32), source="trial.c3d")
-    with pytest.raises(InputFileError, match="trial.c3d: labelled trial lacks marker-set labels LSHO"):
+    with pytest.raises(InputFileError, match="trial.c3d: has 2 of the 21 marker-set labels"):
         calibrate(tiny_checkpoint(), rec, MS, seconds=0)
 
 

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from qtm_live.c3dio import Recording
-from qtm_live.errors import ConfigError
+from qtm_live.errors import QtmLiveError
 from qtm_live.markerset import load_markerset
 from qtm_live.pelvis import side
 from qtm_live.pelvis.alignment import (
@@ -61,7 +61,9 @@ def test_calibration_of_the_tpose_gives_the_markerset_reference():
     np.testing.assert_allclose(cal.template, REF.template, atol=1e-3)
 
 
-def test_calibration_missing_a_pelvis_marker_is_a_config_error():
+def test_calibration_missing_a_pelvis_marker_takes_it_from_the_markerset():
+    # The trial names SPINE otherwise: its place comes from the marker set's pelvis, fitted
+    # to the waists and trunk the trial has (here the T-pose itself, so exactly the set's).
     labels = [n if n != "SPINE" else "SACR" for n in MS.labels]
     rec = Recording(
         labels=labels,
@@ -69,7 +71,20 @@ def test_calibration_missing_a_pelvis_marker_is_a_config_error():
         positions=MS.tpose_array[None].astype(np.float32),
         residuals=np.zeros((1, 21), np.float32),
     )
-    with pytest.raises(ConfigError, match="SPINE"):
+    cal = reference_from_calibration(rec, MS)
+    assert cal.d_spine_left == pytest.approx(REF.d_spine_left, abs=1e-3)
+    assert cal.angles[0] == pytest.approx(REF.angles[0], abs=1e-3)
+
+
+def test_calibration_with_nothing_usable_is_an_error():
+    rec = Recording(
+        labels=["LHEAD", "RHEAD"],
+        rate=100.0,
+        positions=MS.tpose_array[None, :2].astype(np.float32),
+        residuals=np.zeros((1, 2), np.float32),
+        source="trial.c3d",
+    )
+    with pytest.raises(QtmLiveError, match="trial.c3d: has 2 of the 21 marker-set labels"):
         reference_from_calibration(rec, MS)
 
 

@@ -1,10 +1,14 @@
-"""Subject calibration: adapt a checkpoint to one subject from a labelled trial.
+"""Subject calibration: adapt a checkpoint to one subject from its calibration.
 
-Measures the subject's segment geometry (intra-segment distance means and SDs, and the
-markers' mean positions in the pelvis body frame, the reference of the Procrustes fill), and
-fine-tunes the network on corrupted, reoriented copies of the trial (transfer learning,
-thesis 5.3.4.1), within a time budget. The normalisation stays the base checkpoint's, so the
-fine-tuned network sees inputs on the scale it was trained on.
+Takes the subject's segment geometry from its `qtm_live.calibration.Calibration` (intra-segment
+distance means and SDs, and the markers' mean positions in the pelvis body frame, the reference
+of the Procrustes fill), and fine-tunes the network on corrupted, reoriented copies of the
+trial (transfer learning, thesis 5.3.4.1), within a time budget. The normalisation stays the
+base checkpoint's, so the fine-tuned network sees inputs on the scale it was trained on.
+
+What a calibration cannot tell is taken from the base checkpoint: an SD it did not measure (a
+static trial, an assumed marker) is the checkpoint's own, and a length to a marker placed from
+the marker set's T-pose is not checked at all. What it fine-tunes on: `finetune_trials`.
 """
 
 from __future__ import annotations
@@ -14,33 +18,65 @@ import time
 
 import numpy as np
 
+from qtm_live.c3dio import Recording
+from qtm_live.calibration import Calibration, SubjectCalibration, as_calibration
+from qtm_live.labeller.articulate import articulated_trials
 from qtm_live.labeller.checkpoint import Checkpoint
 from qtm_live.labeller.dataset import (
     PELVIS,
     c3d_takes,
-    labelled_clean,
-    segment_statistics,
+    statistic_pairs,
     windows_for,
 )
-from qtm_live.labeller.features import body_frames
 from qtm_live.labeller.model import LabellerNet
 from qtm_live.labeller.train import TrainSettings, train
 
 
-def body_frame_positions(clean: np.ndarray, markerset) -> np.ndarray:
-    """(M, 3) mean marker positions in the pelvis body frame over the frames where all exist."""
-    pi = [markerset.index[p] for p in PELVIS]
-    t = body_frames(clean[:, pi[0]], clean[:, pi[1]], clean[:, pi[2]])
-    al = np.einsum("tij,tmj->tmi", t[:, :3, :3], clean) + t[:, None, :3, 3]
-    ok = np.isfinite(al).all(axis=(1, 2))
-    if not ok.any():
-        return np.nanmean(al, axis=0)
-    return al[ok].mean(axis=0)
+def subject_statistics(sc: SubjectCalibration, base: Checkpoint, markerset) -> dict:
+    """The subject's segment statistics (`segment_statistics`' layout) from its calibration: the
+    measured mean and SD of every statistic pair; an SD it did not measure is the base
+    checkpoint's (what the labeller assumes without a calibration); a pair with a marker placed
+    from the marker set's T-pose is left out (NaN: no rigid check on a guessed length)."""
+    n = markerset.n_markers
+    mean = np.full((n, n), np.nan)
+    sd = np.full((n, n), np.nan)
+    base_sd = base.seg_sd()
+    for a, b in statistic_pairs(markerset):
+        if sc.guessed[a] or sc.guessed[b]:
+            continue
+        s = sc.distance_sd[a, b]
+        mean[a, b] = mean[b, a] = sc.distance_mean[a, b]
+        sd[a, b] = sd[b, a] = s if np.isfinite(s) else base_sd[a, b]
+    return {"mean": mean.tolist(), "sd": sd.tolist(), "count": int(sc.frames)}
+
+
+def finetune_trials(cal: Calibration, window: int, seed: int = 0) -> tuple[list[Recording], str]:
+    """What to fine-tune on, and a word on it. Rule: a moving trial is used as it is (assumed
+    markers and hidden pelvis corners filled in); a static one cannot show motion, and copies of
+    one pose teach the network to expect that pose, so its mean pose is articulated
+    (labeller.articulate: the subject's own markers, limbs swinging); a saved calibration has
+    no trial, and a trial with fewer than two windows of frames with the whole (possibly
+    assembled) pelvis too little to learn from: no fine-tuning then."""
+    if cal.trial is None:
+        return [], "a saved calibration (no trial)"
+    if cal.static:
+        recs = articulated_trials(cal.subject, seed=seed)
+        return (
+            recs,
+            "the static trial's pose, articulated"
+            if recs
+            else "a static trial (nothing to articulate)",
+        )
+    pel = cal.trial.select_points(list(PELVIS)).positions
+    whole = int(np.isfinite(pel[..., 0]).all(axis=1).sum())
+    if whole < 2 * window:
+        return [], f"{whole} frames with the whole pelvis (fewer than {2 * window})"
+    return [cal.trial], "the trial"
 
 
 def calibrate(
     base: Checkpoint,
-    rec,
+    cal: Calibration | Recording,
     markerset,
     *,
     seed: int = 0,
@@ -54,43 +90,82 @@ def calibrate(
     progress: bool = True,
     command: str = "",
 ) -> Checkpoint:
-    """A new checkpoint for the subject of `rec` (a labelled Recording with the 21 labels).
+    """A new checkpoint for the subject of `cal` (a Calibration, or a labelled trial Recording).
 
     Fine-tuning runs a fixed number of steps (`epochs` x `steps_per_epoch` batches of `batch`
     windows) and keeps the best validation epoch, so the result depends on the seed only, not
     on the machine's load; `seconds` is a safety limit (0: geometry only, no fine-tuning).
+    Without anything to learn from (`finetune_trials`) it is geometry only.
     """
     t0 = time.time()
-    clean = labelled_clean(rec, markerset)
-    stats = segment_statistics([clean], markerset)
-    tpose = body_frame_positions(clean, markerset)
+    calibration = as_calibration(cal, markerset)
+    assert calibration is not None
+    sc = calibration.subject
+    sc.check_markerset(markerset)
+    stats = subject_statistics(sc, base, markerset)
+    tpose = sc.body_positions
     net = LabellerNet(base.cfg)
     net.load_state_dict(base.net.state_dict())
     record = copy.deepcopy(base.record)
-    if seconds > 0:
-        takes = c3d_takes([rec], markerset, copies, seed)
+    win = window or max(2, base.cfg.window // 2)
+    recs, what = finetune_trials(calibration, win, seed)
+    if seconds > 0 and recs:
+        takes = c3d_takes(recs, markerset, max(2, copies // len(recs)), seed)
         n_val = max(2, copies // 6)
         cfg = base.cfg
-        tr = windows_for(takes[n_val:], cfg.k, base.normaliser, cfg.five_input, markerset.n_markers, seed)
-        va = windows_for(takes[:n_val], cfg.k, base.normaliser, cfg.five_input, markerset.n_markers, seed + 1)
+        tr = windows_for(
+            takes[n_val:], cfg.k, base.normaliser, cfg.five_input, markerset.n_markers, seed
+        )
+        va = windows_for(
+            takes[:n_val], cfg.k, base.normaliser, cfg.five_input, markerset.n_markers, seed + 1
+        )
         budget = max(5.0, seconds - (time.time() - t0))
         res = train(
-            tr, va, cfg,
-            TrainSettings(seed=seed, lr=lr, batch=batch, steps_per_epoch=steps_per_epoch, max_epochs=epochs,
-                          patience=epochs, time_budget_s=budget, progress=progress, val_windows=400,
-                          window=window or max(2, base.cfg.window // 2), optimizer="plain"),
+            tr,
+            va,
+            cfg,
+            TrainSettings(
+                seed=seed,
+                lr=lr,
+                batch=batch,
+                steps_per_epoch=steps_per_epoch,
+                max_epochs=epochs,
+                patience=epochs,
+                time_budget_s=budget,
+                progress=progress,
+                val_windows=400,
+                window=win,
+                optimizer="plain",
+            ),
             init_state=base.net.state_dict(),
         )
         net = res.net
         record["calibration"] = {
-            "trial": rec.source, "frames": rec.n_frames, "seed": seed, "copies": copies,
-            "steps": epochs * steps_per_epoch, "batch": batch, "lr": lr,
-            "window": window or max(2, base.cfg.window // 2), "seconds": round(time.time() - t0, 1), "best_epoch": res.best_epoch,
-            "val": res.history[res.best_epoch - 1] if res.best_epoch else None, "stopped": res.stopped,
+            "trial": sc.source,
+            "on": what,
+            "frames": sum(r.n_frames for r in recs),
+            "seed": seed,
+            "copies": copies,
+            "steps": epochs * steps_per_epoch,
+            "batch": batch,
+            "lr": lr,
+            "window": win,
+            "seconds": round(time.time() - t0, 1),
+            "best_epoch": res.best_epoch,
+            "val": res.history[res.best_epoch - 1] if res.best_epoch else None,
+            "stopped": res.stopped,
+            "assumed": sc.assumed,
             "command": command,
         }
     else:
-        record["calibration"] = {"trial": rec.source, "frames": rec.n_frames, "geometry_only": True, "command": command}
+        record["calibration"] = {
+            "trial": sc.source,
+            "frames": sc.frames,
+            "geometry_only": True,
+            "why": what if seconds > 0 else "fine-tuning switched off",
+            "assumed": sc.assumed,
+            "command": command,
+        }
     return Checkpoint(
         net=net.eval(),
         normaliser=base.normaliser,

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qtm_live.c3dio import Recording
+from qtm_live.calibration import Calibration, as_calibration
 from qtm_live.errors import ConfigError
 from qtm_live.markerset import MarkerSet, triangle_angles_deg
 
@@ -190,16 +192,62 @@ def reference_from_markerset(ms: MarkerSet) -> PelvisReference:
     return _from_positions(ms.tpose_array[None], ms, "markerset")
 
 
-def reference_from_calibration(rec, ms: MarkerSet) -> PelvisReference:
-    """The subject's pelvis measured on a labelled calibration Recording (names as in `ms`)."""
-    missing = [n for n in PELVIS + _TORSO if n not in rec.labels]
-    if missing:
-        raise ConfigError(
-            f"calibration {rec.source or '(recording)'}: no marker named {missing[0]}"
-        )
-    idx = {lab: k for k, lab in enumerate(rec.labels)}
-    pos = np.full((rec.n_frames, ms.n_markers, 3), np.nan)
-    for name, j in ms.index.items():
-        if name in idx:
-            pos[:, j] = rec.positions[:, idx[name]]
-    return _from_positions(pos, ms, f"calibration {rec.source or '(recording)'}")
+def reference_from_calibration(cal: Calibration | Recording, ms: MarkerSet) -> PelvisReference:
+    """The subject's pelvis from its calibration (a labelled trial Recording is calibrated
+    first): the side lengths and angles measured (each side from the frames where that pair is
+    seen), the tilt, template and decoy from the mean body-frame positions. Markers the trial
+    lacked and the calibration placed from the marker set's T-pose are left out of the template
+    and the decoy (their place on this subject is a guess)."""
+    calibration = as_calibration(cal, ms)
+    assert calibration is not None
+    sc = calibration.subject
+    sc.check_markerset(ms)
+    i = ms.index
+    s, lw, rw = i["SPINE"], i["LWAIST"], i["RWAIST"]
+    dm, dsd = sc.distance_mean, sc.distance_sd
+    pos = sc.body_positions.copy()
+    pos[sc.guessed & ~np.isin(np.arange(ms.n_markers), [s, lw, rw])] = np.nan
+    angles = []
+    for at, p, q in (
+        ("SPINE", "LWAIST", "RWAIST"),
+        ("LWAIST", "RWAIST", "SPINE"),
+        ("RWAIST", "SPINE", "LWAIST"),
+    ):
+        a = sc.angle(at, p, q)
+        angles.append(a)
+    if any(a is None for a in angles):
+        ang = triangle_angles_deg(pos[s], pos[lw], pos[rw])
+        ang_mean, ang_sd = [float(v) for v in ang], 0.0
+    else:
+        ang_mean = [a.mean_deg for a in angles]
+        sds = [a.sd_deg for a in angles if a.sd_deg is not None]
+        ang_sd = max(sds) if sds else 0.0
+    body = _body_axes_from_labelled(pos[None], ms)[0] @ _tpose_correction(ms)
+    centre = (pos[s] + pos[lw] + pos[rw]) / 3.0
+    tilt = body.T @ triangle_axes(pos[s], pos[lw], pos[rw])
+    names = tuple(n for n in TEMPLATE_MARKERS if n in i and np.isfinite(pos[i[n], 0]))
+    template = (pos[[i[n] for n in names]] - centre) @ body
+    decoy_tilt = decoy_offset = None
+    if "STOM" in i and np.isfinite(pos[i["STOM"], 0]):
+        st = pos[i["STOM"]]
+        decoy_tilt = body.T @ triangle_axes(st, pos[lw], pos[rw])
+        decoy_offset = ((st + pos[lw] + pos[rw]) / 3.0 - centre) @ body
+    ms_ref = reference_from_markerset(ms)
+    d_sl, d_sr, d_ww = float(dm[s, lw]), float(dm[s, rw]), float(dm[lw, rw])
+    scale = (d_sl + d_sr + d_ww) / (ms_ref.d_spine_left + ms_ref.d_spine_right + ms_ref.d_waists)
+    side_sd = [float(dsd[a, b]) for a, b in ((s, lw), (s, rw), (lw, rw)) if np.isfinite(dsd[a, b])]
+    return PelvisReference(
+        d_spine_left=d_sl,
+        d_spine_right=d_sr,
+        d_waists=d_ww,
+        angles=tuple(ang_mean),  # type: ignore[arg-type]
+        tilt=tilt,
+        template=template,
+        template_names=names,
+        scale=float(scale),
+        decoy_tilt=decoy_tilt,
+        decoy_offset=decoy_offset,
+        distance_sd=max(side_sd) if side_sd else 0.0,
+        angle_sd=float(ang_sd),
+        source=f"calibration {sc.source}",
+    )

@@ -4,8 +4,8 @@ A stage is built from parameters only (a pydantic `Params` model, unknown keys r
 `reset()` creates all state, and `step(frame)` sees only frames up to now and returns a new
 frame without mutating its input. A stage that must look ahead declares `delay_frames`.
 
-Stages that need the marker set, the take's rate or a calibration trial receive a
-`StageContext` as the keyword argument `context`.
+Stages that need the marker set, the take's rate or the subject's calibration
+(`qtm_live.calibration.Calibration`) receive a `StageContext` as the keyword argument `context`.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from qtm_live.calibration import Calibration, as_calibration
 from qtm_live.config_io import describe_validation_error
 from qtm_live.errors import ConfigError
 from qtm_live.frame import Frame
@@ -35,8 +36,13 @@ class StageContext:
 
     markerset: MarkerSet = field(default_factory=load_markerset)
     rate: float = 100.0
-    calibration: Any = None  # a qtm_live.c3dio.Recording of a labelled trial, or None
+    # The subject's calibration (qtm_live.calibration), or None. A labelled trial given here as
+    # a Recording is calibrated once, on construction, so every stage sees the same one.
+    calibration: Calibration | None = None
     extras: dict[str, Any] = field(default_factory=dict)  # e.g. a loaded model checkpoint
+
+    def __post_init__(self) -> None:
+        self.calibration = as_calibration(self.calibration, self.markerset)
 
 
 class Stage(ABC):

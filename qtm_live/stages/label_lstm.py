@@ -26,8 +26,10 @@ synthetic takes in tests/data and a calibrated gait take).
 Track identity: `frame.track_ids` where known (stitched), else the source trajectory id.
 The checkpoint: `context.extras["checkpoint"]` (a path or a loaded Checkpoint), else the
 `checkpoint` parameter, else the shipped `qtm_live/models/default.pt`. With
-`context.calibration` (a labelled Recording), the segment statistics and reference geometry
-come from it and, if `calibration_finetune_s` > 0, the network is fine-tuned on it first.
+`context.calibration` (qtm_live.calibration.Calibration), the segment statistics and reference
+geometry come from it (labeller.calibrate: SDs it did not measure are the checkpoint's, lengths
+to markers it placed from the T-pose are not checked, nor filled from) and, if
+`calibration_finetune_s` > 0 and it has a moving trial, the network is fine-tuned on it first.
 The calibration also tells which of the marker set's joint triangles are quasi-rigid for this
 subject (knee-calf-ankle when the knee marker sits on the joint axis: distance SD of a few
 mm); those join the rigid checks and the Procrustes fill, so a calf marker given a missing
@@ -128,6 +130,7 @@ class LabelLstm(Stage):
         self._segments = [list(v) for v in ms.segment_members.values()]
         self._reference = np.asarray(ckpt.tpose, dtype=np.float64)
         self._mean, self._sd = ckpt.seg_mean(), ckpt.seg_sd()
+        guessed: set[int] = set()
         if self.context.calibration is not None:
             from qtm_live.labeller.calibrate import calibrate
 
@@ -136,6 +139,7 @@ class LabelLstm(Stage):
             )
             self._reference = np.asarray(ckpt.tpose, dtype=np.float64)
             self._mean, self._sd = ckpt.seg_mean(), ckpt.seg_sd()
+            guessed = set(np.flatnonzero(self.context.calibration.subject.guessed).tolist())
         self._ckpt = ckpt
         # the rigid-check limits per marker pair, built once (the same every frame)
         self._table = violation_table(self._mean, self._sd, p.rigid_k_sd, p.rigid_floor_mm)
@@ -152,7 +156,9 @@ class LabelLstm(Stage):
             joints = []  # no table (non-float64 statistics): segments only
         self.joint_groups = joints
         self._rigid_groups = self._segments + joints
-        self._fill_groups = [g for g in self._segments if len(g) >= 3] + joints
+        # a marker the calibration placed from the T-pose has no trusted place to fill from
+        fill_segments = [[m for m in g if m not in guessed] for g in self._segments]
+        self._fill_groups = [g for g in fill_segments if len(g) >= 3] + joints
         self._pairs = segment_pairs(self._rigid_groups, self._table)
         idx = ms.index
         self._pelvis_labels = [idx["SPINE"], idx["LWAIST"], idx["RWAIST"]]

@@ -147,8 +147,14 @@ class PelvisStage(Stage):
         fast_s = p.fast_common_s if calibrated else p.fast_uncal_common_s
         fast_frames = max(2, round(fast_s * rate)) if fast_s > 0 else 0
         if calibrated:
-            fast_side = max(p.fast_side_mm * self.ref.scale, 2.5 * self.ref.distance_sd)
-            fast_angle = max(p.fast_angle_deg, 2.5 * self.ref.angle_sd)
+            sd_d, sd_a = self.ref.distance_sd, self.ref.angle_sd
+            if self.context.calibration.static:
+                # A static trial's SDs are noise, not the subject's soft tissue: the short cut
+                # allows the largest SDs of a rigid triangle (thesis table 4-1) instead.
+                sd_d = max(sd_d, p.sd_distance_mm * self.ref.scale)
+                sd_a = max(sd_a, p.sd_angle_deg)
+            fast_side = max(p.fast_side_mm * self.ref.scale, 2.5 * sd_d)
+            fast_angle = max(p.fast_angle_deg, 2.5 * sd_a)
             fast_template = p.fast_template_mm
         else:
             fast_side, fast_angle = p.fast_uncal_side_mm, p.fast_angle_deg
