@@ -97,6 +97,7 @@ def main() -> int:
     ap.add_argument("--checkpoint", help="swimmer21 checkpoint (default: the shipped one)")
     ap.add_argument("--pig-checkpoint", help="pig21 checkpoint (default: the one pig21.yaml names)")
     ap.add_argument("--skip-synthetic", action="store_true")
+    ap.add_argument("--markersets", default="swimmer21,pig21", help="held-out subjects for these sets")
     ap.add_argument("--skip-real", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -109,6 +110,8 @@ def main() -> int:
     print(f"mode: {'quick' if args.quick else 'full'}; no calibration anywhere")
     if not args.skip_synthetic:
         for ms, ck_path in sets:
+            if ms.name not in args.markersets.split(","):
+                continue
             ck_path = ck_path or markerset_checkpoint(ms)
             ckpt = load_checkpoint(ck_path)
             print(f"\n== held-out subjects, {ms.name}, `label`, checkpoint {ck_path or 'default'}")

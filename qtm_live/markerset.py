@@ -40,6 +40,16 @@ class Marker(_Strict):
     # How far labs place this marker from the T-pose position over the skin (SD, mm); None:
     # the subject variation's default (qtm_live.synth.subject).
     placement_sd_mm: float | None = Field(None, ge=0, le=100)
+    # A marker some labs mount on a wand or a raised base: how far off the skin it may stand
+    # (mm, low-high, drawn per subject along the skin's outward normal). None: on the skin.
+    standoff_mm: tuple[float, float] | None = None
+
+    @field_validator("standoff_mm")
+    @classmethod
+    def _standoff_range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not 0 <= v[0] <= v[1] <= 150:
+            raise ValueError(f"standoff_mm: need 0 <= low <= high <= 150, got {v}")
+        return v
 
 
 class MarkerSet(_Strict):

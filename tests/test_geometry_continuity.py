@@ -196,13 +196,30 @@ def test_a_calf_loose_in_many_frames_still_fails_rigidity():
 
 # -- the takes where the defects were found -----------------------------------------------------
 
+def _issue9_spec(spec):
+    """The training spec as issue 9 drew it: the nominal body, heights 1500-2000 mm and noise
+    rates of the narrower ranges (today's draws are the same random numbers, stretched)."""
+    n = spec.noise
+    stretch = lambda v, lo, hi_new, hi_old: lo + (v - lo) * (hi_old - lo) / (hi_new - lo)  # noqa: E731
+    base = type(n)()
+    noise = n.model_copy(update={
+        "occlusion": n.occlusion.model_copy(update={"events_per_marker_s": base.occlusion.events_per_marker_s
+            * stretch(n.occlusion.events_per_marker_s / base.occlusion.events_per_marker_s, 0.3, 3.0, 2.0)}),
+        "ghosts": n.ghosts.model_copy(update={"per_10s": n.ghosts.per_10s * 3.0 / 4.0}),
+        "outliers": n.outliers.model_copy(update={"per_10s": n.outliers.per_10s * 3.0 / 4.0}),
+        "extraneous": n.extraneous.model_copy(update={"probability": 0.3}),
+    })
+    height = round(1500.0 + (spec.height_mm - 1100.0) * 0.5)
+    return spec.model_copy(update={"subject_seed": None, "height_mm": float(height), "noise": noise})
+
+
 @pytest.mark.parametrize("index, markers", [(34, ("LKNEE", "LCALF", "LANKLE")), (21, ("LELBOW", "LHAND"))])
 def test_training_takes_of_issue_9_are_labelled(index, markers):
     """training_spec(0, 34) was 90.0 % (LCALF, LANKLE never labelled), (0, 21) 94.8 % (LHAND)."""
     from qtm_live.geometry import pelvis_source
     from qtm_live.synth.sets import training_spec
 
-    tk = training_spec(0, index).generate()
+    tk = _issue9_spec(training_spec(0, index)).generate()
     raw, pl = tk.raw, np.asarray(tk.truth.point_label)
     po, src = pelvis_source.detect(raw, MS)
     sl = label_take(raw, MS, pelvis_owner=po, pelvis_source=src).sample_labels

@@ -133,7 +133,9 @@ def test_dropped_ankle_is_reconstructed_and_flagged_not_measured():
     assert r.reconstructed == ["LANKLE"]
     rp = r.labelling.reconstructed[:, IX["LANKLE"]]
     err = np.linalg.norm(rp - full[:, IX["LANKLE"]], axis=1)
-    assert np.mean(err < 20.0) >= 0.95, np.median(err)
+    # Uncalibrated, the ankle's place on the shank comes from the synthetic subjects' mean, not
+    # from this (nominal) body: within 3 cm (2 cm when the reference was this very body).
+    assert np.mean(err < 30.0) >= 0.95, np.median(err)
     out = r.to_recording(rec)
     assert not out.measured[:, IX["LANKLE"]].any()
     assert out.measured[:, IX["RANKLE"]].all()

@@ -29,6 +29,7 @@ SUITE: dict[str, tuple[list[str], list[str]]] = {
     "bench_stitch.py": (["--quick"], []),
     "bench_pelvis.py": (["--quick"], []),
     "bench_labeller.py": (["--quick", "--no-ablations"], []),
+    "bench_subjects.py": (["--quick"], []),
     "bench_geometry.py": (["--quick"], []),
     "bench_fanout.py": (["--seconds", "3"], []),
     "bench_redis.py": (["--quick"], []),

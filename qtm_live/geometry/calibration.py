@@ -6,10 +6,11 @@ the synthetic swimmer (qtm_live.synth) performs every action of its repertoire f
 from the pelvis triangle's size; its clean labelled positions are the reference. Generated in
 process from code, nothing is downloaded.
 
-The trial is performed by several varied subjects of that stature (qtm_live.synth.subject:
-segment lengths, widths, marker placement, soft tissue), one after another, so the measured
-spread of every distance and angle, which the adaptive tolerances are built from, covers how
-an unknown subject's body may differ from the marker set's.
+The trial is performed by the marker set's own body and several varied subjects of that
+stature (qtm_live.synth.subject: segment lengths, widths, marker placement, soft tissue), one
+after another, so the measured spread of every distance and angle, which the adaptive
+tolerances are built from, covers how an unknown subject's body may differ from the marker
+set's, while the means stay centred on the marker set's body.
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ def _cached(ms_json: str, height_mm: float, rate: float) -> Recording:
     parts = []
     for k in range(N_SUBJECTS):
         take = generate_take(acts, [SECONDS_PER_ACTION / N_SUBJECTS] * len(acts), SEED + k, height_mm=height,
-                             rate=rate, noise=NoiseConfig.off(), markerset=ms, subject_seed=SEED + k)
+                             rate=rate, noise=NoiseConfig.off(), markerset=ms,
+                             subject_seed=SEED + k)
         parts.append(take.clean)
     first = parts[0]
     positions = np.concatenate([p.positions for p in parts])

@@ -152,12 +152,48 @@ def pelvis_owner_from_labels(point_label: np.ndarray, present: np.ndarray, ms: M
     return out
 
 
+SELF_CALIBRATION_MIN_MARKERS = 10  # a first pass labelling fewer is no trial of the subject
+
+
 def label_take(rec: Recording, ms: MarkerSet, *, calibration: Recording | None = None,
                pelvis_owner: np.ndarray | None = None, pelvis_source: str = "given",
-               tolerance_params: ToleranceParams | None = None, reference: str = "auto") -> CleanResult:
+               tolerance_params: ToleranceParams | None = None, reference: str = "auto",
+               self_calibrate: bool = True) -> CleanResult:
     """Label a raw take. `pelvis_owner` (frames, 3): tracklet of SPINE, LWAIST, RWAIST per frame
     (from `pelvis_source.detect` or truth). reference: "auto" (the calibration trial if given,
-    else the synthetic swimmer's range of motion), "synthetic" or "tpose" (thesis tolerances)."""
+    else the synthetic swimmer's range of motion), "synthetic" or "tpose" (thesis tolerances).
+
+    With no calibration and reference "auto", `self_calibrate` labels the take twice: the first
+    pass against the synthetic subjects' range of motion (tolerances wide enough for any body),
+    the second against the subject's own geometry measured on the first pass's labels (a whole
+    take is a better calibration trial of this subject than any other body). Offline: the
+    second pass looks at the whole take."""
+    kwargs = dict(pelvis_owner=pelvis_owner, pelvis_source=pelvis_source, tolerance_params=tolerance_params)
+    first = _label_once(rec, ms, calibration=calibration, reference=reference, **kwargs)
+    if calibration is not None or reference != "auto" or not self_calibrate:
+        return first
+    seen = int(np.sum(np.any(first.labelling.owner >= 0, axis=0)))
+    if seen < SELF_CALIBRATION_MIN_MARKERS:
+        return first
+    own = first.to_recording(rec)
+    own.positions[own.residuals <= 0.0] = np.nan  # measured samples only, not reconstructions
+    own.source = f"{rec.source or 'take'} (its own first-pass labels)"
+    second = _label_once(rec, ms, calibration=own, reference=reference, **kwargs)
+    # A marker the first pass never saw (a dropped ankle) is not in the subject's own trial:
+    # its reconstruction from the synthetic subjects' geometry is the better one.
+    for m in np.flatnonzero(~np.any(first.labelling.owner >= 0, axis=0)):
+        if not np.any(second.labelling.owner[:, m] >= 0):
+            second.labelling.reconstructed[:, m] = first.labelling.reconstructed[:, m]
+    second.seconds["first_pass"] = first.seconds["total"]
+    second.seconds["total"] += first.seconds["total"]
+    second.counts["self_calibrated"] = seen
+    second.reference.source = f"{first.reference.source}, then the take's own first-pass labels"
+    return second
+
+
+def _label_once(rec: Recording, ms: MarkerSet, *, calibration: Recording | None,
+                pelvis_owner: np.ndarray | None, pelvis_source: str,
+                tolerance_params: ToleranceParams | None, reference: str) -> CleanResult:
     t0 = time.perf_counter()
     take = Take.from_recording(rec)
     lab = Labelling(take, ms.labels)

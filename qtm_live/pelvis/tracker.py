@@ -88,12 +88,13 @@ class TrackerConfig:
     fast_template_mm: float = 70.0
     # An uncalibrated subject's first pelvis may be the wrong triangle (SPINE and the hips of a
     # narrow pelvis look like a wider one). Every challenge_every frames (0: never) a tracked
-    # pelvis whose body template fits worse than template_strong_mm is challenged: a disjoint
+    # pelvis whose body template fits worse than challenge_above_mm is challenged: a disjoint
     # or different candidate whose template fits within challenge_ratio of its score, and
     # challenge_gain_mm better, takes over as a new identity.
     challenge_every: int = 0
-    challenge_ratio: float = 0.6
-    challenge_gain_mm: float = 15.0
+    challenge_above_mm: float = 40.0
+    challenge_ratio: float = 0.8
+    challenge_gain_mm: float = 20.0
 
 
 class _AxisVerdict:
@@ -226,7 +227,7 @@ class PelvisTracker:
             points = [-1 if k < 0 else index_of.get(k, -1) for k in self.keys.tolist()]
             measured = sum(p >= 0 for p in points)
         every = self.cfg.challenge_every
-        if measured == 3 and self.has_identity and every and self.t % every == 0:
+        if measured >= 2 and self.has_identity and every and self.t % every == 0:
             points = self._challenge(slots, pos64, keys, points, labels, label_index)
         if self.est is not None:
             e = self.est  # est.mean(axis=0): numpy sums the three rows in order
@@ -460,9 +461,19 @@ class PelvisTracker:
         return self._start(best, pos, keys, labels, label_index)
 
     def _challenge(self, slots, pos, keys, points, labels, label_index) -> list[int]:
-        """The tracked triangle against the current candidates (see `challenge_every`)."""
-        _, _, score_now, _ = self._body_fit(pos, list(points), self.size)
-        if score_now <= self.cfg.template_strong_mm * self.ref.scale * self.size:
+        """The tracked triangle against the current candidates (see `challenge_every`); a
+        marker of it not measured this frame stands at its predicted position."""
+        missing = [i for i in range(3) if points[i] < 0]
+        now = list(points)
+        if missing:
+            extra = np.array([self.est[i] for i in missing])
+            now_pos = np.vstack([pos, extra])
+            for k, i in enumerate(missing):
+                now[i] = len(pos) + k
+        else:
+            now_pos = pos
+        _, _, score_now, _ = self._body_fit(now_pos, now, self.size)
+        if score_now <= self.cfg.challenge_above_mm * self.ref.scale * self.size:
             return points
         slot_to_idx = {int(s): i for i, s in enumerate(slots.tolist()) if s >= 0}
         best = None

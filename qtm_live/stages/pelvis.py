@@ -65,6 +65,7 @@ class PelvisParams(StageParams):
     # Uncalibrated: how often a tracked pelvis that fits the body poorly is challenged by the
     # other candidates (qtm_live.pelvis.tracker, `challenge_every`); 0 switches it off.
     challenge_s: float = Field(0.25, ge=0)
+    challenge_above_mm: float = Field(40.0, ge=0)
     decoy_margin_mm: float = Field(5.0, ge=0)
     # Tracking.
     coast_s: float = Field(0.5, ge=0)
@@ -183,6 +184,7 @@ class PelvisStage(Stage):
             fast_angle_deg=fast_angle,
             fast_template_mm=fast_template,
             challenge_every=0 if calibrated else round(p.challenge_s * rate),
+            challenge_above_mm=p.challenge_above_mm,
             majority_axis_max_points=self.context.markerset.n_markers
             + p.majority_axis_extra_points,
         )

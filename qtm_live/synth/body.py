@@ -261,6 +261,8 @@ def build_body(
     if subject.placement_mm is not None:
         axes = np.array([_AXIS[SEGMENTS[s]] for s in seg_idx_a], float)
         offset += np.einsum("mk,mkj->mj", subject.placement_mm, _tangents(normals, axes))
+    if subject.standoff_mm is not None:
+        offset += subject.standoff_mm[:, None] * normals
     foot = foot * subject.length("left_foot")
     return Body(ms, joints, parents, seg_idx_a, offset, normals, foot, subject,
                 subject.soft_tissue_mm, subject.soft_direction)

@@ -22,7 +22,9 @@ ranges (each drawn independently per subject; normal draws are clipped at the st
   et al. 1999; marker placement differences across labs up to about 30 mm, Gorton et al. 2009).
   Pelvis markers sit on bony landmarks that are palpated more repeatably (ASIS, PSIS, iliac
   crest: 5-15 mm between examiners, Della Croce 1999): SD 8 mm, clipped at 20 mm. A marker
-  set may widen a marker's spread (`placement_sd_mm` in its YAML) where labs disagree on it.
+  set may widen a marker's spread (`placement_sd_mm` in its YAML) where labs disagree on it,
+  and give a marker a wand (`standoff_mm: [low, high]`: Plug-in Gait's thigh and tibia
+  markers are often on 50-100 mm wands; Davis et al. 1991).
 - **Soft-tissue motion** that follows the joint angles: each marker moves by
   `amplitude * (R_joint - I) @ direction` in its segment's frame, amplitude up to 6 mm per
   radian of the segment's rotation against its parent (skin-marker artefacts of a few mm on the
@@ -83,6 +85,7 @@ class Subject:
     placement_mm: np.ndarray | None = None  # (markers, 2) tangential shift, two skin axes
     soft_tissue_mm: np.ndarray | None = None  # (markers,) amplitude per radian
     soft_direction: np.ndarray | None = None  # (markers, 3) unit directions in the segment
+    standoff_mm: np.ndarray | None = None  # (markers,) off the skin along its normal (wands)
 
     @classmethod
     def nominal(cls, height_mm: float) -> Subject:
@@ -118,12 +121,14 @@ def draw_subject(
     thigh_markers: np.ndarray | None = None,
     placement_sd_mm: np.ndarray | None = None,
     pelvis_markers: np.ndarray | None = None,
+    standoff_mm: list[tuple[float, float] | None] | None = None,
 ) -> Subject:
     """The subject of `seed` (stature drawn from the range unless `height_mm` is given).
 
     `thigh_markers` (bool, per marker) gets the larger soft-tissue amplitude;
     `placement_sd_mm` (per marker) replaces the variation's placement SD where a marker set
-    says its labs place a marker less consistently (the clip stays at 2.5 SDs)."""
+    says its labs place a marker less consistently (the clip stays at 2.5 SDs); `standoff_mm`
+    (per marker, a low-high range or None) lifts a wand-mounted marker off the skin."""
     rng = np.random.default_rng([int(seed), 0x5B1EC7])
     lo, hi = variation.height_range_mm
     height = float(rng.uniform(lo, hi))  # drawn always, so the other draws do not depend on it
@@ -161,7 +166,12 @@ def draw_subject(
         amp = np.where(thigh_markers, amp * v.thigh_soft_tissue_gain, amp)
     direction = rng.normal(size=(n_markers, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    return Subject(height, int(seed), scale, pelvis_w, shoulder_w, girth, shift, amp, direction)
+    # Drawn last, and only for markers that have a range: other draws stay as they were.
+    stand = np.zeros(n_markers)
+    for i, rng_mm in enumerate(standoff_mm or []):
+        if rng_mm is not None:
+            stand[i] = rng.uniform(*rng_mm)
+    return Subject(height, int(seed), scale, pelvis_w, shoulder_w, girth, shift, amp, direction, stand)
 
 
 def check_height(height_mm: float) -> None:

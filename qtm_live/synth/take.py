@@ -116,4 +116,4 @@ def subject_for(ms: MarkerSet, subject_seed: int, height_mm: float | None = None
     sd = np.array([default if m.placement_sd_mm is None else m.placement_sd_mm for m in ms.markers])
     pelvis = np.array([m.segment == "pelvis" for m in ms.markers])
     return draw_subject(subject_seed, ms.n_markers, height_mm, thigh_markers=thigh, placement_sd_mm=sd,
-                        pelvis_markers=pelvis)
+                        pelvis_markers=pelvis, standoff_mm=[m.standoff_mm for m in ms.markers])
