@@ -200,7 +200,7 @@ def _issue9_spec(spec):
     """The training spec as issue 9 drew it: the nominal body, heights 1500-2000 mm and noise
     rates of the narrower ranges (today's draws are the same random numbers, stretched)."""
     n = spec.noise
-    stretch = lambda v, lo, hi_new, hi_old: lo + (v - lo) * (hi_old - lo) / (hi_new - lo)  # noqa: E731
+    stretch = lambda v, lo, hi_new, hi_old: lo + (v - lo) * (hi_old - lo) / (hi_new - lo)
     base = type(n)()
     noise = n.model_copy(update={
         "occlusion": n.occlusion.model_copy(update={"events_per_marker_s": base.occlusion.events_per_marker_s

@@ -127,6 +127,9 @@ class PelvisResult:
     age_frames: int  # frames since a pelvis marker was last measured
     side_confidence: float
     side_evidence: str
+    # Identities replaced by a better-fitting triangle so far (`challenge_every`): a later
+    # stage that built state in the old body frame starts that state over when it changes.
+    challenges: int = 0
 
 
 class PelvisTracker:
@@ -157,6 +160,7 @@ class PelvisTracker:
         self.centres: deque[np.ndarray] = deque(maxlen=11)
         self.motion = PelvisMotion(self.window, self.ref.scale, self.cfg)
         self.t = -1
+        self.challenges = 0
         self._fit_axes: np.ndarray | None = None  # body axes of the last body fit's hypotheses
         # Per-frame constants, made once (the same expressions the checks used inline).
         self._dt_s = 1.0 / self.cfg.rate
@@ -491,6 +495,7 @@ class PelvisTracker:
         if best is None:
             return points
         self.last_full = None  # the old triangle's positions say nothing of the new one's sides
+        self.challenges += 1
         return self._start(best, pos, keys, labels, label_index)
 
     def _start(self, best, pos, keys, labels, label_index) -> list[int]:
@@ -591,4 +596,5 @@ class PelvisTracker:
             age_frames=age,
             side_confidence=self.evidence.confidence if self.has_identity else 0.0,
             side_evidence=self.evidence.source if self.has_identity else "none",
+            challenges=self.challenges,
         )

@@ -167,19 +167,11 @@ class LabelLstm(Stage):
         if getattr(self, "_ckpt", None) is None:
             self._load()
         assert self._ckpt is not None
-        cfg = self._ckpt.cfg
-        self._lstm = IncrementalLSTM(self._ckpt.net)
-        self._evidence = Evidence(cfg.n_classes, self.params.decay)  # type: ignore[attr-defined]
-        self._kin = KinematicsTracker()
-        # per-track label and last frame seen, in rows handed out by track key
-        self._slots = Slots()
-        self._label = np.full(self._slots.capacity, -1, dtype=np.int64)
-        self._last_seen = np.zeros(self._slots.capacity, dtype=np.int64)
-        self._row_key = np.zeros(self._slots.capacity, dtype=np.int64)
-        self._transform: np.ndarray | None = None
+        self._forget_all()
         self._count = 0
         self._steps = 0
         self.alignment_source = "none"
+        self._challenges = 0  # pelvis identities replaced, as last seen in the pelvis meta
 
     # -- helpers ---------------------------------------------------------------------------
     def _stride(self) -> int:
@@ -194,6 +186,12 @@ class LabelLstm(Stage):
         pel = meta.get("pelvis")
         t = None
         if pel is not None and hasattr(pel, "get"):
+            challenges = int(pel.get("challenges", 0))
+            if challenges != self._challenges:
+                # The pelvis was the wrong triangle: every track's evidence and memory were
+                # built in a wrong body frame. Start them over (labels return within frames).
+                self._forget_all()
+                self._challenges = challenges
             pts = [int(i) for i in (pel.get("points") or [])]
             if len(pts) == 3:
                 for j, i in enumerate(pts):
@@ -340,6 +338,20 @@ class LabelLstm(Stage):
             # as they are instead of copying them to freeze them
             a.flags.writeable = False
         return frame.evolve(**out, meta_update=meta)
+
+    def _forget_all(self) -> None:
+        """Drop every track's LSTM state, evidence and label (the stage stays loaded)."""
+        assert self._ckpt is not None
+        cfg = self._ckpt.cfg
+        self._lstm = IncrementalLSTM(self._ckpt.net)
+        self._evidence = Evidence(cfg.n_classes, self.params.decay)  # type: ignore[attr-defined]
+        self._kin = KinematicsTracker()
+        # per-track label and last frame seen, in rows handed out by track key
+        self._slots = Slots()
+        self._label = np.full(self._slots.capacity, -1, dtype=np.int64)
+        self._last_seen = np.zeros(self._slots.capacity, dtype=np.int64)
+        self._row_key = np.zeros(self._slots.capacity, dtype=np.int64)
+        self._transform: np.ndarray | None = None
 
     def _forget(self) -> None:
         """Drop the state of tracks unseen for `forget_after_frames` (memory stays bounded)."""

@@ -219,6 +219,7 @@ class PelvisStage(Stage):
             "positions": res.positions,  # the tracker's own copy, made for this frame
             "measured": int(res.measured),
             "age_frames": int(res.age_frames),
+            "challenges": int(res.challenges),
         }
         changes: dict = {"meta_update": {"pelvis": meta}}
         if self.params.set_labels and any(p >= 0 for p in points):  # type: ignore[attr-defined]
