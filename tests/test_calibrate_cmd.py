@@ -86,3 +86,18 @@ def test_a_broken_calibration_yaml_is_one_line(capsys, tmp_path):
         capsys, "label", take, "--assignments", tmp_path / "o.csv", "--calibration", bad
     )
     assert code == 2 and err.count("\n") == 1 and "bad.yaml: not valid YAML" in err, err
+
+
+def test_clean_with_a_calibration_yaml(capsys, tmp_path, partial_trial):
+    yaml_path = tmp_path / "subject.yaml"
+    assert _run(capsys, "calibrate", partial_trial, "--save-calibration", yaml_path)[0] == 0
+    take = tmp_path / "take.c3d"
+    write_c3d(take, read_c3d(TEST_DATA / "synth_d07_walk_floor.c3d").slice_frames(200, 300))
+    out = tmp_path / "labelled.c3d"
+    code = main(["clean", str(take), "-o", str(out), "--calibration", str(yaml_path)])
+    io = capsys.readouterr()
+    assert code == 0, io.err
+    assert "LHAND, RHAND missing" in io.err and "markers labelled" in io.out
+    rec = read_c3d(out)
+    seen = np.isfinite(rec.positions[..., 0]).any(axis=0)
+    assert seen.sum() >= 17, rec.labels  # both hands were dropped from the take itself

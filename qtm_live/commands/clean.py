@@ -1,4 +1,4 @@
-"""`qtm-live clean raw.c3d -o labelled.c3d [--calibration trial.c3d] [--report report.html]`:
+"""`qtm-live clean raw.c3d -o labelled.c3d [--calibration trial.c3d|subject.yaml] [--report report.html]`:
 the geometry labeller of thesis chapter 4 over a whole raw take (offline ground-truth tool).
 
 The output has the 21 marker-set labels in order, NaN where a marker is unseen, reconstructed
@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("clean", help="label a raw take with the geometry labeller (thesis ch. 4)")
     p.add_argument("raw", help="raw C3D take (unidentified trajectories)")
     p.add_argument("-o", "--output", required=True, help="labelled C3D to write")
-    p.add_argument("--calibration", help="labelled calibration trial of the subject (C3D)")
+    p.add_argument("--calibration", help="the subject's calibration: a labelled trial (C3D) or a saved YAML")
     p.add_argument("--report", help="write an HTML report of every decision to check")
     p.add_argument("--markerset", help="marker set YAML (default: bundled swimmer21)")
     p.add_argument("--reference", choices=("auto", "synthetic", "tpose"), default="auto",
@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from qtm_live.assembly import load_calibration
     from qtm_live.geometry import pelvis_source
     from qtm_live.geometry.offline import label_take
 
@@ -49,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     rec = read_c3d(raw_path)
     if rec.n_frames == 0:
         raise InputFileError(f"{raw_path}: the take has no frames")
-    cal = read_c3d(args.calibration) if args.calibration else None
+    cal = load_calibration(args.calibration, ms) if args.calibration else None
     pelvis, src = pelvis_source.detect(rec, ms, cal)
     if not (pelvis >= 0).any():
         raise InputFileError(

@@ -25,7 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=_args.speed, default=1.0, help="replay speed factor or 'max'")
     p.add_argument("--config", help="pipeline config YAML")
     p.add_argument("--markerset", help=argparse.SUPPRESS)
-    p.add_argument("--calibration", help="labelled trial of this subject")
+    p.add_argument(
+        "--calibration", help="this subject's calibration: a labelled trial (C3D) or a saved YAML"
+    )
     p.add_argument("--checkpoint", help="labeller checkpoint (default: shipped)")
     add_publish_arguments(p)
     p.set_defaults(func=run)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qtm_live.c3dio import Recording
+from qtm_live.calibration import Calibration
 from qtm_live.geometry import (
     calves_ankles,
     chest,
@@ -91,7 +92,7 @@ def _pelvis_perimeter(lab: Labelling) -> float:
     return float(np.median(per)) if per.size else float("nan")
 
 
-def _reference(lab: Labelling, ms: MarkerSet, calibration: Recording | None, mode: str, rate: float) -> Reference:
+def _reference(lab: Labelling, ms: MarkerSet, calibration: Calibration | Recording | None, mode: str, rate: float) -> Reference:
     """The reference body: a calibration trial, the synthetic swimmer, or the scaled T-pose."""
     if mode not in ("auto", "synthetic", "tpose"):
         raise ValueError(f"reference must be auto, synthetic or tpose, not {mode!r}")
@@ -155,7 +156,7 @@ def pelvis_owner_from_labels(point_label: np.ndarray, present: np.ndarray, ms: M
 SELF_CALIBRATION_MIN_MARKERS = 10  # a first pass labelling fewer is no trial of the subject
 
 
-def label_take(rec: Recording, ms: MarkerSet, *, calibration: Recording | None = None,
+def label_take(rec: Recording, ms: MarkerSet, *, calibration: Calibration | Recording | None = None,
                pelvis_owner: np.ndarray | None = None, pelvis_source: str = "given",
                tolerance_params: ToleranceParams | None = None, reference: str = "auto",
                self_calibrate: bool = True) -> CleanResult:
@@ -191,7 +192,7 @@ def label_take(rec: Recording, ms: MarkerSet, *, calibration: Recording | None =
     return second
 
 
-def _label_once(rec: Recording, ms: MarkerSet, *, calibration: Recording | None,
+def _label_once(rec: Recording, ms: MarkerSet, *, calibration: Calibration | Recording | None,
                 pelvis_owner: np.ndarray | None, pelvis_source: str,
                 tolerance_params: ToleranceParams | None, reference: str) -> CleanResult:
     t0 = time.perf_counter()

@@ -8,13 +8,14 @@ from __future__ import annotations
 import numpy as np
 
 from qtm_live.c3dio import Recording, recording_frames
+from qtm_live.calibration import Calibration
 from qtm_live.errors import QtmLiveError
 from qtm_live.markerset import MarkerSet
 
 ROLES = ("SPINE", "LWAIST", "RWAIST")
 
 
-def detect(rec: Recording, ms: MarkerSet, calibration: Recording | None = None) -> tuple[np.ndarray, str]:
+def detect(rec: Recording, ms: MarkerSet, calibration: Calibration | Recording | None = None) -> tuple[np.ndarray, str]:
     """(frames, 3) tracklet per pelvis role per frame, and a description of the source."""
     try:
         from qtm_live.stages.base import StageContext, build_stage
