@@ -37,8 +37,10 @@ async def measure(seconds: float, config: str | None) -> dict:
     take = generate_take(["front_crawl", "treading_clap"], [seconds / 2, seconds / 2], seed=5)
     take.write(tmp / "take.c3d")
     portfile, sent_file, got_file = tmp / "port", tmp / "sent.json", tmp / "got.json"
-    replay = subprocess.Popen([sys.executable, PEERS, "replay", str(tmp / "take.c3d"), str(portfile),
-                               str(sent_file), str(seconds)])
+    # Popen starts the peers and returns; nothing here waits on them while the loop runs.
+    replay = subprocess.Popen(  # noqa: ASYNC220
+        [sys.executable, PEERS, "replay", str(tmp / "take.c3d"), str(portfile), str(sent_file), str(seconds)]
+    )
     for _ in range(200):
         if portfile.exists() and portfile.read_text():
             break
@@ -47,7 +49,9 @@ async def measure(seconds: float, config: str | None) -> dict:
     pipeline = Pipeline.from_config(load_pipeline_config(config), ctx)
     app = LiveApp(LiveOptions(qtm_port=int(portfile.read_text()), ws_port=0, console=False), pipeline, ctx)
     await app.start()
-    client = subprocess.Popen([sys.executable, PEERS, "client", app.stream_server.ws_url, str(got_file)])
+    client = subprocess.Popen(  # noqa: ASYNC220
+        [sys.executable, PEERS, "client", app.stream_server.ws_url, str(got_file)]
+    )
     await asyncio.sleep(1.0)  # the client is connected before the take flows
     run = asyncio.create_task(app.run())
     t0 = time.monotonic()
@@ -71,6 +75,7 @@ async def measure(seconds: float, config: str | None) -> dict:
         "pipeline_delay_frames": pipeline.delay_frames,
         "source_to_pipeline_out_ms": st.latency_ms,
         "stages": dict(st.stages),
+        "dropped_frames": dict(st.dropped_frames),
         "stage_names": [s.name for s in pipeline.stages],
         "latency_samples_ms": [round(float(x), 4) for x in lat],
         "stage_samples_ms": {k: [round(x / 1e6, 5) for x in t.samples] for k, t in pipeline.timers.items()},
@@ -84,18 +89,26 @@ def main(argv=None) -> dict:
     ap.add_argument("--config")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
+    from qtm_live.machine import measure as reference_loops
+
+    ref = reference_loops()  # before the run: the run's own three processes load the machine
     res = asyncio.run(measure(6.0 if a.quick else a.seconds, a.config))
+    res["reference"] = ref.as_dict()
+    print(ref.line())
     print(
         f"end-to-end latency (replay send -> WebSocket client receipt, 3 processes, 100 Hz, stages: "
-        f"{', '.join(res['stage_names'])}): median {res['median_ms']:.2f} ms, p99 {res['p99_ms']:.2f} ms, "
+        f"{', '.join(res['stage_names'])}): median {ref.ms_rel(res['median_ms'])}, p99 {ref.ms_rel(res['p99_ms'])}, "
         f"max {res['max_ms']:.2f} ms; {res['frames_received_by_client']}/{res['frames_sent']} frames received; "
         f"declared delay {res['pipeline_delay_frames']} frames"
     )
     lat = res["source_to_pipeline_out_ms"]
     if lat:
-        print(f"  of which source receipt -> pipeline output: median {lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms")
+        print(f"  of which source receipt -> pipeline output: median {ref.ms_rel(lat['median_ms'])}, "
+              f"p99 {ref.ms_rel(lat['p99_ms'])}")
+    if res.get("dropped_frames"):
+        print("  drop counters: " + ", ".join(f"{k} {v}" for k, v in res["dropped_frames"].items()))
     for k, v in res["stages"].items():
-        print(f"  stage {k}: median {v['median_ms']:.3f} ms, p99 {v['p99_ms']:.3f} ms")
+        print(f"  stage {k}: median {ref.ms_rel(v['median_ms'], 3)}, p99 {ref.ms_rel(v['p99_ms'], 3)}")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=2))
     return res

@@ -174,10 +174,13 @@ def cost(ms, ckpt, seconds: float = 10.0) -> str:
         npts.append(len(cols))
     a = np.array(times[100:]) / 1e6
     c = np.array(cpu[100:]) / 1e6
+    from qtm_live.machine import measure as reference_loops
+
+    ref = reference_loops()
     return (f"label_lstm cost: {np.mean(npts):.1f} points/frame ({np.mean(npts) - 21:.1f} beyond 21 markers): "
-            f"wall median {np.median(a):.2f} ms, p99 {np.percentile(a, 99):.2f} ms; "
-            f"CPU median {np.median(c):.2f} ms, p99 {np.percentile(c, 99):.2f} ms per frame "
-            f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+            f"wall median {ref.ms_rel(np.median(a))}, p99 {ref.ms_rel(np.percentile(a, 99))}; "
+            f"CPU median {ref.ms_rel(np.median(c))}, p99 {ref.ms_rel(np.percentile(c, 99))} per frame "
+            f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)\n  {ref.line()}")
 
 
 def main() -> int:

@@ -221,12 +221,16 @@ def main(argv=None) -> int:
         f"(median/max over {len(all_delays)})"
     )
     frames, cal = cost_take(ms, 6.0 if args.quick else 15.0)
+    from qtm_live.machine import measure as reference_loops
+
+    ref = reference_loops()
+    print(ref.line())
     for what, calibration in (("", None), (", calibrated", cal)):
         wall, cpu = time_frames(frames, ms, params, calibration)
         print(
             f"cost, 21 markers + 30 noise points{what}, {len(frames)} frames: wall median "
-            f"{np.median(wall):.3f} ms p99 {np.percentile(wall, 99):.3f} ms; thread CPU median "
-            f"{np.median(cpu):.3f} ms p99 {np.percentile(cpu, 99):.3f} ms"
+            f"{ref.ms_rel(np.median(wall), 3)} p99 {ref.ms_rel(np.percentile(wall, 99), 3)}; thread CPU median "
+            f"{ref.ms_rel(np.median(cpu), 3)} p99 {ref.ms_rel(np.percentile(cpu, 99), 3)}"
         )
     return 0
 

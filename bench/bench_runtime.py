@@ -21,10 +21,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from qtm_live.frame import Frame  # noqa: E402
-from qtm_live.pipeline import Pipeline, load_pipeline_config  # noqa: E402
-from qtm_live.stages.base import StageContext  # noqa: E402
-from qtm_live.stages.passthrough import PassThrough  # noqa: E402
+from qtm_live.frame import Frame
+from qtm_live.pipeline import Pipeline, load_pipeline_config
+from qtm_live.stages.base import StageContext
+from qtm_live.stages.passthrough import PassThrough
 
 
 def bench_passthrough(n_frames: int) -> dict:
@@ -81,15 +81,23 @@ def main(argv=None) -> dict:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
+    from qtm_live.machine import measure as reference_loops
+
+    ref = reference_loops()
     res = {
+        "reference": ref.as_dict(),
         "passthrough_overhead": bench_passthrough(5_000 if a.quick else 50_000),
         "label_throughput": bench_label(20.0 if a.quick else 60.0),
     }
     po, lt = res["passthrough_overhead"], res["label_throughput"]
-    print(f"pass-through pipeline overhead: median {po['median_ms']*1000:.1f} us, p99 {po['p99_ms']*1000:.1f} us per frame ({po['frames']} frames)")
+    print(ref.line())
+    print(f"pass-through pipeline overhead: median {po['median_ms']*1000:.1f} us = {ref.rel(po['median_ms'])}, "
+          f"p99 {po['p99_ms']*1000:.1f} us = {ref.rel(po['p99_ms'])} per frame ({po['frames']} frames)")
     print(f"qtm-live label: {lt['frames']} frames ({lt['seconds_of_data']:.0f} s at 100 Hz, {lt['points']} points) "
-          f"in {lt['wall_s']:.2f} s = {lt['frames_per_s']:.0f} frames/s; stages: {', '.join(lt['stages'])}")
-    print(f"  CPU time {lt['cpu_s']:.2f} s = {lt['frames_per_cpu_s']:.0f} frames per CPU second (what a free core gives; "
+          f"in {lt['wall_s']:.2f} s = {lt['frames_per_s']:.0f} frames/s, {ref.ms_rel(1000 / lt['frames_per_s'], 2)} per frame; "
+          f"stages: {', '.join(lt['stages'])}")
+    print(f"  CPU time {lt['cpu_s']:.2f} s = {lt['frames_per_cpu_s']:.0f} frames per CPU second, "
+          f"{ref.ms_rel(1000 / lt['frames_per_cpu_s'], 2)} per frame (what a free core gives; "
           f"load average {lt['load_average']:.2f} on {os.cpu_count()} CPUs during the run)")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=2))

@@ -221,6 +221,9 @@ def timing(seconds: float) -> dict:
 
     gc.collect()
     gc.freeze()
+    from qtm_live.machine import measure as reference_loops
+
+    ref = reference_loops()
     ctx = StageContext(rate=rate)
     stages = [build_stage(n, {}, ctx) for n in ALL]
     per = np.zeros((len(frames), len(stages)))
@@ -242,16 +245,17 @@ def timing(seconds: float) -> dict:
     load = Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
     print(f"\n== cost per frame ({len(frames)} frames at {rate:.0f} Hz, {n_points:.1f} points per frame on average; "
           f"load average {load})")
-    out = {}
+    print(f"  {ref.line()}")
+    out = {"reference": ref.as_dict()}
     for k, s in enumerate(stages):
         med, p99 = np.median(warm[:, k]), np.percentile(warm[:, k], 99)
         out[s.name] = {"median_ms": float(med), "p99_ms": float(p99)}
-        print(f"  {s.name:16s} median {med:.3f} ms  p99 {p99:.3f} ms")
+        print(f"  {s.name:16s} median {ref.ms_rel(med, 3)}  p99 {ref.ms_rel(p99, 3)}")
     med, p99, mx = np.median(total), np.percentile(total, 99), total.max()
-    print(f"  {'TOTAL':16s} median {med:.3f} ms  p99 {p99:.3f} ms  max {mx:.3f} ms   (targets: 0.5 / 2 ms)")
+    print(f"  {'TOTAL':16s} median {ref.ms_rel(med, 3)}  p99 {ref.ms_rel(p99, 3)}  max {mx:.3f} ms   (targets: 0.5 / 2 ms)")
     out["total"] = {"median_ms": float(med), "p99_ms": float(p99), "max_ms": float(mx)}
     cmed, cp99 = np.median(cpu[skip:]), np.percentile(cpu[skip:], 99)
-    print(f"  {'TOTAL thread CPU':16s} median {cmed:.3f} ms  p99 {cp99:.3f} ms   (CPU time of the chain: what load does not inflate)")
+    print(f"  {'TOTAL thread CPU':16s} median {ref.ms_rel(cmed, 3)}  p99 {ref.ms_rel(cp99, 3)}   (CPU time of the chain: what load does not inflate)")
     out["total_cpu"] = {"median_ms": float(cmed), "p99_ms": float(cp99)}
     return out
 
@@ -274,6 +278,7 @@ def main() -> int:
     else:
         print("\n(corrupted real takes skipped: ../shared/data/c3d is absent)")
     results["timing"] = timing(10.0 if args.quick else 60.0)
+    results["reference"] = results["timing"]["reference"]
     print(f"\n(bench took {time.time() - t0:.0f} s)")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=float))

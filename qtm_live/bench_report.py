@@ -1,6 +1,10 @@
 """Writes the benchmark report: JSON (everything), Markdown (each benchmark's printed figures)
 and PNG plots from the figures benchmarks hand back (stage latency histograms, accuracy per
-take, time to first correct label)."""
+take, time to first correct label).
+
+The report names the machine (CPU model, cores) and its reference loops (qtm_live.machine):
+those measured as the report is written, and each benchmark's own where it hands them back,
+so that figures from two machines, or two spells of one machine, can be compared."""
 
 from __future__ import annotations
 
@@ -9,23 +13,43 @@ from pathlib import Path
 
 
 def write_report(report: dict, out_dir: Path, stamp: str) -> list[Path]:
+    from qtm_live.machine import machine, measure
+
+    report["machine"] = {**machine(), **report.get("machine", {})}
+    report.setdefault("reference", measure().as_dict())
     js = out_dir / f"{stamp}.json"
     md = out_dir / f"{stamp}.md"
     plots = _plots(report, out_dir, stamp)
     report["plots"] = [p.name for p in plots]
     js.write_text(json.dumps(report, indent=1, default=str))
+    m, ref = report["machine"], report["reference"]
     lines = [
         f"# qtm-live benchmarks, {report['date']}",
         "",
-        f"Produced by `{report['command']}` in {report.get('total_seconds', 0):.0f} s on "
-        f"{report['machine']['cpus']} CPUs (Python {report['machine']['python']}).",
+        (
+            f"Produced by `{report['command']}` in {report.get('total_seconds', 0):.0f} s on "
+            f"{m.get('cpu', 'an unknown CPU')}, {m['cpus']} CPUs (Python {m['python']})."
+        ),
         "",
-        "| benchmark | command | result | seconds |",
-        "|---|---|---|---|",
+        (
+            f"Reference loops as the report was written (qtm_live/machine.py; a timing printed "
+            f"as `N py, M np` is N times the first, M times the second): {_ref(ref)}, load "
+            f"average {ref.get('load_average')}."
+        ),
+        "",
+        "| benchmark | command | result | seconds | its reference loops |",
+        "|---|---|---|---|---|",
     ]
     for b in report["benchmarks"]:
-        status = b.get("skipped") or ("ok" if b.get("returncode") == 0 else f"FAILED ({b.get('returncode')})")
-        lines.append(f"| {b['script']} | `{b.get('command', '')}` | {status} | {b.get('seconds', '')} |")
+        status = b.get("skipped") or (
+            "ok" if b.get("returncode") == 0 else f"FAILED ({b.get('returncode')})"
+        )
+        figures = b.get("figures")
+        own = figures.get("reference") if isinstance(figures, dict) else None
+        lines.append(
+            f"| {b['script']} | `{b.get('command', '')}` | {status} | {b.get('seconds', '')} | "
+            f"{_ref(own) if isinstance(own, dict) else ''} |"
+        )
     for b in report["benchmarks"]:
         lines += ["", f"## {b['script']}", "", "```", (b.get("stdout") or "").rstrip() or "(no output)", "```"]
         if b.get("stderr_tail"):
@@ -34,6 +58,10 @@ def write_report(report: dict, out_dir: Path, stamp: str) -> list[Path]:
         lines += ["", f"![{p.stem}]({p.name})"]
     md.write_text("\n".join(lines) + "\n")
     return [js, md, *plots]
+
+
+def _ref(ref: dict) -> str:
+    return f"python {ref['python_us']:.1f} us (1 py), numpy {ref['numpy_us']:.0f} us (1 np)"
 
 
 def _figures(report: dict, script: str) -> dict | None:
