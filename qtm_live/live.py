@@ -36,6 +36,7 @@ class LiveOptions:
     ws: bool = True
     ws_host: str = "127.0.0.1"
     ws_port: int = 8765
+    ws_max_clients: int = 32
     token: str | None = None
     allowed_origins: tuple[str, ...] = ()
     rt_out_port: int | None = None
@@ -67,18 +68,29 @@ class LiveApp:
         if o.replay_path or o.replay_recording is not None:
             self.replay = await start_replay(o)
             host, port = "127.0.0.1", self.replay.port
-            print(f"replay: serving {o.replay_path or 'recording'} on {self.replay.address}", flush=True)
+            print(
+                f"replay: serving {o.replay_path or 'recording'} on {self.replay.address}",
+                flush=True,
+            )
         if o.ws:
             from server.app import StreamServer
 
-            self.stream_server = StreamServer(o.ws_host, o.ws_port, token=o.token, allowed_origins=o.allowed_origins)
+            self.stream_server = StreamServer(
+                o.ws_host,
+                o.ws_port,
+                token=o.token,
+                allowed_origins=o.allowed_origins,
+                max_clients=o.ws_max_clients,
+            )
             await self.stream_server.start()
             self.sinks.append(self.stream_server.sink)
             print(f"dashboard: {self.stream_server.url}", flush=True)
         if o.rt_out_port is not None:
             from server.rt_out import LabelledRtServer
 
-            self.rt_out = LabelledRtServer(o.rt_out_host, o.rt_out_port, markerset=self.context.markerset)
+            self.rt_out = LabelledRtServer(
+                o.rt_out_host, o.rt_out_port, markerset=self.context.markerset
+            )
             await self.rt_out.start()
             self.sinks.append(self.rt_out.sink)
             print(f"labelled RT out: {o.rt_out_host}:{self.rt_out.port}", flush=True)
@@ -116,12 +128,15 @@ class LiveApp:
         assert self.source is not None and self.runtime is not None
         src_task = asyncio.create_task(self.source.run(), name="source")
         rt_task = asyncio.create_task(
-            self.runtime.run(self.source.queue, stop_on_take_end=self.options.exit_at_end), name="runtime"
+            self.runtime.run(self.source.queue, stop_on_take_end=self.options.exit_at_end),
+            name="runtime",
         )
         self._tasks = [src_task, rt_task]
         waiters = [rt_task]
         if self.options.duration is not None:
-            waiters.append(asyncio.create_task(asyncio.sleep(self.options.duration), name="duration"))
+            waiters.append(
+                asyncio.create_task(asyncio.sleep(self.options.duration), name="duration")
+            )
         done, pending = await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
         reason = rt_task.result() if rt_task in done else "duration reached"
         await self.source.stop()
@@ -144,13 +159,13 @@ class LiveApp:
         for sink in self.sinks:
             try:
                 await sink.aclose()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.exception("closing sink")
         for srv in (self.stream_server, self.rt_out, self.replay):
             if srv is not None:
                 try:
                     await srv.close()
-                except Exception:  # noqa: BLE001
+                except Exception:
                     log.exception("closing server")
 
 
@@ -164,7 +179,9 @@ async def start_replay(o: LiveOptions):
         from qtm_live.synth.corrupt import corrupt_recording
 
         rec = corrupt_recording(rec, seed=o.corrupt_seed).raw
-    server = ReplayServer(ReplayTake.from_recording(rec), host="127.0.0.1", port=0, speed=o.speed, loop=o.loop)
+    server = ReplayServer(
+        ReplayTake.from_recording(rec), host="127.0.0.1", port=0, speed=o.speed, loop=o.loop
+    )
     await server.start()
     return server
 

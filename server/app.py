@@ -19,11 +19,20 @@ Compression is off: permessage-deflate would compress every frame once per clien
 the hub's serialise-once fan-out. Only GET (and HEAD, for the static files) is answered; other
 methods get 405. Closing waits at most CLOSE_TIMEOUT for each client's closing handshake, so
 stalled clients cannot hold up the exit (websockets' default is 10 s).
+
+Sending: one writer task for all clients. Publishing a frame appends it to each client's
+bounded outbox (server/hub.py) and wakes the writer once; the writer writes what each client's
+socket takes without waiting (up to WRITE_LIMIT bytes queued in its transport) and leaves the
+rest in the outbox, which drops its oldest frames when full. So a client that does not read
+costs nothing per frame but the append, no task of its own wakes per frame, and the live loop
+never waits on a socket. A client stalled for `send_timeout` seconds is disconnected; at most
+`max_clients` stream at once (the next gets HTTP 503).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hmac
 import http
 import ipaddress
@@ -38,8 +47,9 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
+from websockets.protocol import State
 
-from server.hub import Hub
+from server.hub import ClientOutbox, Hub
 from server.lifecycle import SinkServer
 from server.ws_sink import HubSink
 
@@ -50,6 +60,10 @@ STREAM_PATH = "/stream"
 MAX_INCOMING = 4096
 MAX_REQUEST_LINE = 8192  # websockets' own limit on a request line
 CLOSE_TIMEOUT = 1.0  # seconds a client gets to answer our close frame before it is dropped
+MAX_CLIENTS = 32
+WRITE_LIMIT = 32 * 1024  # bytes queued in a client's transport beyond which it waits its turn
+SEND_TIMEOUT = 10.0  # a client that cannot take anything for this long is disconnected
+RETRY_INTERVAL = 0.05  # while a client waits, the writer looks at it again this often
 # Only these parts of node_modules/three are served (the ES module build and the addons).
 THREE_PREFIX = "/vendor/three/"
 THREE_ALLOWED = ("build/", "examples/jsm/")
@@ -116,6 +130,21 @@ class _Connection(ServerConnection):
         super().data_received(data)
 
 
+def text_frame(payload: bytes) -> bytes:
+    """A whole WebSocket text message as a server sends it (FIN, unmasked, no extension):
+    the same bytes for every client, so a frame is framed once however many receive it.
+    Written straight to the transport between websockets' own frames (pings, the close),
+    which is safe because we never fragment a message and compression is off."""
+    n = len(payload)
+    if n < 126:
+        header = bytes((0x81, n))
+    elif n < 1 << 16:
+        header = bytes((0x81, 126)) + n.to_bytes(2, "big")
+    else:
+        header = bytes((0x81, 127)) + n.to_bytes(8, "big")
+    return header + payload
+
+
 def _not_allowed(conn: ServerConnection, method: str, allow: str) -> Response:
     response = conn.respond(http.HTTPStatus.METHOD_NOT_ALLOWED, f"{method} not allowed\n")
     response.headers["Allow"] = allow
@@ -135,6 +164,8 @@ class StreamServer(SinkServer):
         client_queue: int = 256,
         dashboard_dir: str | Path | None = None,
         stats_interval: float = 1.0,
+        max_clients: int = MAX_CLIENTS,
+        send_timeout: float = SEND_TIMEOUT,
     ):
         self.host = host
         self.requested_port = port
@@ -143,12 +174,21 @@ class StreamServer(SinkServer):
         self.dashboard_dir = Path(dashboard_dir) if dashboard_dir else DEFAULT_DASHBOARD
         self.hub = Hub(client_queue)
         self.stats_interval = stats_interval
+        if max_clients < 1:
+            raise ValueError("max_clients must be at least 1")
+        self.max_clients = max_clients
+        self.send_timeout = send_timeout
+        self.refused = 0  # stream requests answered 503
+        self.timed_out = 0  # clients disconnected after send_timeout
         self.warnings: list[str] = []
         self._server: Server | None = None
         self._sink: HubSink | None = None
         self._stats_task: asyncio.Task[None] | None = None
         self._cache: dict[Path, tuple[float, bytes]] = {}
-        self._connections: set[ServerConnection] = set()  # open streams, to drop on close
+        self._streams: dict[ServerConnection, ClientOutbox] = {}
+        self._waiting_since: dict[ServerConnection, float] = {}  # clients with unsent output
+        self._wake = asyncio.Event()
+        self._writer_task: asyncio.Task[None] | None = None
         self._loopback = is_loopback(host)
         self._allowed_hosts = LOOPBACK_NAMES | {
             _hostname(urlsplit(o).netloc) for o in self.allowed_origins
@@ -181,17 +221,18 @@ class StreamServer(SinkServer):
         self._stats_task = asyncio.create_task(
             self.hub.run_stats(self.stats_interval), name="ws-stats"
         )
+        self.hub.on_output = self._wake.set
+        self._writer_task = asyncio.create_task(self._write_loop(), name="ws-writer")
 
     async def close(self) -> None:
         if self._sink is not None:
             await self._sink.aclose()
-        if self._stats_task is not None:
-            self._stats_task.cancel()
-            try:
-                await self._stats_task
-            except asyncio.CancelledError:
-                pass
-            self._stats_task = None
+        for task in (self._stats_task, self._writer_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        self._stats_task = self._writer_task = None
         if self._server is not None:
             self._server.close()
             closed = asyncio.ensure_future(self._server.wait_closed())
@@ -200,7 +241,7 @@ class StreamServer(SinkServer):
             except TimeoutError:
                 # A client that does not read blocks the close frame itself (websockets'
                 # close timeout only starts once the frame is out): drop those connections.
-                for conn in list(self._connections):
+                for conn in list(self._streams):
                     conn.transport.abort()
                 await closed
             self._server = None
@@ -260,6 +301,13 @@ class StreamServer(SinkServer):
             return _not_allowed(conn, method, "GET")
 
         query = parse_qs(parts.query)
+        if len(self._streams) >= self.max_clients:
+            self.refused += 1
+            response = conn.respond(
+                http.HTTPStatus.SERVICE_UNAVAILABLE, f"{self.max_clients} clients connected\n"
+            )
+            response.headers["Retry-After"] = "5"
+            return response
         if self.token and not self._token_ok(auth, query):
             return conn.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong token\n")
         if origin is not None and not self._origin_ok(origin, host_header):
@@ -347,33 +395,69 @@ class StreamServer(SinkServer):
 
     # -- connections ------------------------------------------------------------------------
     async def _handler(self, conn: ServerConnection) -> None:
+        if len(self._streams) >= self.max_clients:  # handshakes that raced past the check
+            self.refused += 1
+            await conn.close(1013, f"{self.max_clients} clients connected")  # try again later
+            return
         rate = getattr(conn, "stream_rate", None)
         client = self.hub.add_client(rate, name=str(conn.remote_address))
-        reader = asyncio.create_task(self._discard_incoming(conn, client))
-        self._connections.add(conn)
+        self._streams[conn] = client
+        self._wake.set()  # its session message is waiting
         try:
-            while True:
-                payload = await self.hub.next_message(client)
-                if payload is None:
-                    break
-                await conn.send(payload, text=True)
-        except ConnectionClosed:
-            pass
-        finally:
-            self._connections.discard(conn)
-            self.hub.remove_client(client)
-            reader.cancel()
-
-    async def _discard_incoming(self, conn: ServerConnection, client: object) -> None:
-        """Clients have nothing to say; read (and drop) so pings and close are processed, and
-        tell the sender when the connection ends even if no frame is flowing."""
-        try:
+            # Clients have nothing to say; read (and drop) so pings and the close are processed.
             async for _ in conn:
                 pass
         except ConnectionClosed:
             pass
         finally:
-            self.hub.remove_client(client)  # type: ignore[arg-type]
+            self._streams.pop(conn, None)
+            self._waiting_since.pop(conn, None)
+            self.hub.remove_client(client)
+
+    async def _write_loop(self) -> None:
+        """The one writer: after each publish (and, while a client waits, every
+        RETRY_INTERVAL), hand every client what its socket takes now."""
+        retry: float | None = None
+        while True:
+            if retry is None:
+                await self._wake.wait()
+            else:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), retry)
+            self._wake.clear()
+            retry = RETRY_INTERVAL if self._flush() else None
+
+    def _flush(self) -> bool:
+        """Write without waiting; True while some client still has output it could not take."""
+        now = asyncio.get_running_loop().time()
+        framed: dict[int, tuple[bytes, bytes]] = {}  # id(payload) -> (payload, its frame)
+        for conn, client in list(self._streams.items()):
+            transport = conn.transport
+            if conn.protocol.state is not State.OPEN or transport.is_closing():
+                continue
+            while client.pending and transport.get_write_buffer_size() <= WRITE_LIMIT:
+                payload = self.hub.pop_message(client)
+                if payload is None:
+                    break
+                hit = framed.get(id(payload))
+                if hit is None or hit[0] is not payload:
+                    hit = framed[id(payload)] = (payload, text_frame(payload))
+                transport.write(hit[1])
+            if not client.pending:
+                self._waiting_since.pop(conn, None)
+                continue
+            since = self._waiting_since.setdefault(conn, now)
+            if now - since > self.send_timeout:
+                self.timed_out += 1
+                log.warning(
+                    "WebSocket client %s took nothing for %.0f s (%d frames dropped): disconnected",
+                    client.name,
+                    now - since,
+                    client.dropped,
+                )
+                self._waiting_since.pop(conn, None)
+                transport.abort()
+        return bool(self._waiting_since)
 
 
 __all__ = ["MAX_INCOMING", "STREAM_PATH", "StreamServer"]

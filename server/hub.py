@@ -17,6 +17,10 @@ message must come before any frame of the new one.
 
 Not thread-safe: call the `publish_*` fan-out methods on the event loop's thread (the sink
 takes care of that). `encode_frame` is pure and may run on any thread.
+
+Publishing costs one deque append per client and one call of `on_output` (the server's single
+writer wakes up once, whatever the number of clients); no client's task is woken per frame.
+The writer takes messages with `pop_message`, which never waits.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import json
 import logging
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from qtm_live.frame import Frame
@@ -132,6 +137,7 @@ class Hub:
         self.frames = RateMeter()
         self.frames_without_session = 0
         self.encode_errors = 0
+        self.on_output: Callable[[], None] = lambda: None  # something to send was queued
 
     # -- publishing (event-loop thread) ----------------------------------------------------
     def set_session(self, info: SessionInfo) -> bytes:
@@ -146,6 +152,7 @@ class Hub:
         rate = self.session.rate if self.session else 0.0
         for c in self.clients:
             c.new_session(payload, rate)
+        self.on_output()
 
     def encode_frame(self, frame: Frame, encoder: FrameEncoder | None = None) -> bytes | None:
         """Serialise a frame once (any thread). None if no session yet or it cannot be encoded."""
@@ -167,11 +174,13 @@ class Hub:
         self.frames.count += 1
         for c in self.clients:
             c.offer_frame(payload)
+        self.on_output()
 
     def publish_revision(self, rev: Revision) -> None:
         payload = dumps(correction_message(rev))
         for c in self.clients:
             c.offer_control(payload)
+        self.on_output()
 
     def set_stats(self, stats: Stats) -> None:
         self._stats = stats
@@ -189,6 +198,7 @@ class Hub:
         for c in self.clients:
             c.stats_due = True
             c.wakeup.set()
+        self.on_output()
 
     async def run_stats(self, interval: float = 1.0) -> None:
         while True:
@@ -218,6 +228,18 @@ class Hub:
             msg["extra"] = {**msg["extra"], "client_corrections_dropped": c.control_dropped}
         return dumps(msg)
 
+    def pop_message(self, c: ClientOutbox) -> bytes | None:
+        """The next payload for this client (control, then stats, then frames), or None."""
+        if c.control:
+            return c.control.popleft()
+        if c.stats_due:
+            c.stats_due = False
+            return self.stats_payload(c)
+        if c.frames:
+            c.sent += 1
+            return c.frames.popleft()
+        return None
+
     async def next_message(self, c: ClientOutbox) -> bytes | None:
         """The next payload for this client, waiting until there is one; None once removed."""
         while not c.pending:
@@ -225,10 +247,4 @@ class Hub:
                 return None
             c.wakeup.clear()
             await c.wakeup.wait()
-        if c.control:
-            return c.control.popleft()
-        if c.stats_due:
-            c.stats_due = False
-            return self.stats_payload(c)
-        c.sent += 1
-        return c.frames.popleft()
+        return self.pop_message(c)

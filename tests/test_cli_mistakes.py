@@ -59,6 +59,10 @@ def _one_line_exit_2(capsys, argv: list[str]) -> str:
         (["run", "--replay", TAKE, "--duration", "-1"], "argument --duration"),
         (["relay", "--redis", "redis://127.0.0.1:1", "--ws-port", "99999"], "argument --ws-port"),
         (["replay", TAKE, "--port", "99999"], "argument --port: '99999' is not a TCP port"),
+        (
+            ["run", "--replay", TAKE, "--max-clients", "0"],
+            "argument --max-clients: must be a whole",
+        ),
         (["replay", "--synthetic", "front_crawl", "--seconds", "inf"], "argument --seconds"),
     ],
 )

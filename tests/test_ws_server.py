@@ -415,3 +415,121 @@ async def test_close_is_quick_with_stalled_clients_connected(ms):
     for c in clients:
         c.transport.abort()
     assert took < 2.5, f"close took {took:.1f} s"
+
+
+async def test_the_client_past_max_clients_gets_503(ms):
+    srv = StreamServer("127.0.0.1", 0, max_clients=3, stats_interval=3600)
+    await srv.start()
+    try:
+        srv.sink.on_session(SessionInfo(markerset=ms, rate=100.0, source="t"))
+        clients = [await connect(srv.ws_url) for _ in range(3)]
+        for ws in clients:
+            assert (await recv_json(ws))["type"] == "session"
+        with pytest.raises(InvalidStatus) as exc:
+            async with connect(srv.ws_url):
+                pass
+        assert exc.value.response.status_code == 503 and srv.refused == 1
+        await clients[0].close()
+        await wait_until(lambda: len(srv.hub.clients) == 2)
+        async with connect(srv.ws_url) as ws:  # a freed place is taken again
+            assert (await recv_json(ws))["type"] == "session"
+        for ws in clients[1:]:
+            await ws.close()
+    finally:
+        await srv.close()
+
+
+async def wait_until(cond, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, "condition not reached"
+        await asyncio.sleep(0.01)
+
+
+async def test_a_client_that_takes_nothing_is_disconnected_after_the_send_timeout(ms):
+    srv = StreamServer("127.0.0.1", 0, client_queue=16, stats_interval=3600, send_timeout=0.5)
+    await srv.start()
+    try:
+        srv.sink.on_session(SessionInfo(markerset=ms, rate=100.0, source="t"))
+        stalled = await connect(srv.ws_url, max_queue=1, max_size=None)
+        healthy = await connect(srv.ws_url, max_size=None)
+        template = labelled_frames(ms, 1, n_ghosts=600)[0]
+        got: list[int] = []
+
+        async def read() -> None:
+            async for raw in healthy:
+                msg = json.loads(raw)
+                if msg["type"] == "frame":
+                    got.append(msg["frame"])
+
+        reader = asyncio.create_task(read())
+        t0 = time.monotonic()
+        k = 0
+        while srv.timed_out == 0:
+            assert time.monotonic() - t0 < 20, "the stalled client was never disconnected"
+            srv.sink.on_frame(template.evolve(number=k, timestamp_us=k * 10_000))
+            k += 1
+            await asyncio.sleep(0.005)
+        await wait_until(lambda: len(srv.hub.clients) == 1)
+        for _ in range(10):
+            srv.sink.on_frame(template.evolve(number=k, timestamp_us=k * 10_000))
+            k += 1
+        await wait_until(lambda: len(got) == k)
+        assert got == list(range(k))  # the healthy client lost nothing meanwhile
+        reader.cancel()
+        stalled.transport.abort()
+        await healthy.close()
+    finally:
+        await srv.close()
+
+
+class _FakeTransport:
+    def __init__(self, buffered: int = 0):
+        self.buffered = buffered
+        self.written: list[bytes] = []
+        self.aborted = False
+
+    def get_write_buffer_size(self) -> int:
+        return self.buffered
+
+    def write(self, data: bytes) -> None:
+        self.written.append(data)
+
+    def is_closing(self) -> bool:
+        return self.aborted
+
+    def abort(self) -> None:
+        self.aborted = True
+
+
+class _FakeConnection:
+    def __init__(self, buffered: int = 0):
+        from websockets.protocol import State
+
+        self.transport = _FakeTransport(buffered)
+        self.protocol = type("P", (), {"state": State.OPEN})()
+
+
+async def test_a_frame_is_framed_once_and_never_written_to_a_full_client(ms):
+    """The one writer's rule, on fakes: a client whose transport already holds WRITE_LIMIT
+    bytes is not written to at all (its outbox drops the oldest), the others get the same
+    framed bytes object; no task per client is involved."""
+    from server.app import WRITE_LIMIT, text_frame
+
+    srv = StreamServer("127.0.0.1", 0, client_queue=4)
+    fast = [_FakeConnection() for _ in range(3)]
+    full = _FakeConnection(buffered=WRITE_LIMIT + 1)
+    for conn in [*fast, full]:
+        srv._streams[conn] = srv.hub.add_client()
+    srv.hub.set_session(SessionInfo(markerset=ms, rate=100.0, source="t"))
+    for frame in labelled_frames(ms, 10):
+        srv.hub.publish_frame(srv.hub.encode_frame(frame))
+        assert srv._flush() is True  # the full client still waits
+    assert not full.transport.written
+    (full_client,) = [c for c in srv.hub.clients if c.dropped]
+    assert full_client.dropped == 6 and len(full_client.frames) == 4  # newest kept, counted
+    written = [c.transport.written for c in fast]
+    assert all(len(w) == 10 for w in written)
+    assert all(a is b for a, b in zip(written[0], written[1], strict=True))  # framed once
+    payload = srv.hub.encode_frame(labelled_frames(ms, 1)[0])
+    assert text_frame(payload)[:4] == bytes((0x81, 126)) + len(payload).to_bytes(2, "big")

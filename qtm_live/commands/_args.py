@@ -59,6 +59,17 @@ def speed(text: str) -> float | None:
     return value
 
 
+def positive_int(text: str) -> int:
+    """A whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number of at least 1, not {text!r}")
+    return value
+
+
 def positive_seconds(text: str) -> float:
     """A positive, finite number of seconds."""
     try:

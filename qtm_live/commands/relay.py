@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 
-from qtm_live.commands._args import listen_port
+from qtm_live.commands._args import listen_port, positive_int
 from qtm_live.errors import QtmLiveError
 
 
@@ -17,6 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prefix", default="qtm-live", help="stream key prefix")
     p.add_argument("--ws-host", default="127.0.0.1")
     p.add_argument("--ws-port", type=listen_port, default=8765)
+    p.add_argument("--max-clients", type=positive_int, default=32, help="WebSocket clients at once")
     p.add_argument("--token")
     p.add_argument("--allow-origin", action="append", default=[])
     p.set_defaults(func=run)
@@ -28,7 +29,11 @@ def run(args: argparse.Namespace) -> int:
 
     async def main() -> None:
         server = StreamServer(
-            args.ws_host, args.ws_port, token=args.token, allowed_origins=tuple(args.allow_origin)
+            args.ws_host,
+            args.ws_port,
+            token=args.token,
+            allowed_origins=tuple(args.allow_origin),
+            max_clients=args.max_clients,
         )
         try:
             await server.start()

@@ -17,6 +17,12 @@ def add_publish_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--ws-port", type=_args.listen_port, default=8765, help="WebSocket/dashboard port (0 = any)"
     )
+    g.add_argument(
+        "--max-clients",
+        type=_args.positive_int,
+        default=32,
+        help="WebSocket clients at once (the next gets HTTP 503)",
+    )
     g.add_argument("--token", help="require this token from WebSocket clients")
     g.add_argument(
         "--allow-origin", action="append", default=[], help="extra allowed browser Origin"
@@ -69,6 +75,7 @@ def publish_options(args: argparse.Namespace, **source: object) -> LiveOptions:
         ws=not args.no_ws,
         ws_host=args.ws_host,
         ws_port=args.ws_port,
+        ws_max_clients=args.max_clients,
         token=args.token,
         allowed_origins=tuple(args.allow_origin),
         rt_out_port=args.rt_out,
