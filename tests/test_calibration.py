@@ -14,6 +14,7 @@ from qtm_live.c3dio import Recording, read_c3d
 from qtm_live.calibration import Calibration, SubjectCalibration, from_trial, load_calibration
 from qtm_live.errors import ConfigError, InputFileError
 from qtm_live.geometry.reference import Reference
+from qtm_live.geometry.tolerances import ToleranceParams, Tolerances
 from qtm_live.labeller.calibrate import finetune_trials, subject_statistics
 from qtm_live.markerset import load_markerset
 from qtm_live.pelvis.reference import reference_from_calibration
@@ -196,7 +197,19 @@ def test_no_stage_tightens_below_its_defaults_on_a_static_trial(trial):
     sd = np.asarray(subject_statistics(cal.subject, base, MS)["sd"])
     i, j = IX["LHIP"], IX["LKNEE"]
     assert sd[i, j] == base.seg_sd()[i, j]  # the labeller's own SD, not the trial's 0.7 mm
-    assert not Reference.from_calibration(MS, cal).has_variation  # the geometry: thesis tolerances
+    # the geometry: the synthetic swimmer's spread, and never below the thesis's tolerances
+    geo = Reference.from_calibration(MS, cal)
+    assert geo.thesis_floor and geo.variation is not None
+    a, b = IX["LWAIST"], IX["LKNEE"]
+    assert geo.distance(a, b)[1] == geo.variation.distance(a, b)[1] > 5.0
+    assert geo.plane(IX["LHAND"])[1] == pytest.approx(geo.variation.plane(IX["LHAND"])[1])
+    tol = Tolerances(
+        ToleranceParams(), adaptive_ok=geo.has_variation, thesis_floor=geo.thesis_floor
+    )
+    assert (
+        tol.distance("hips", "LHIP-SPINE distance", 30.3, 0.0) == 30.3
+    )  # the adaptive 20 mm is lower
+    assert tol.distance("knees", "LKNEE-LHIP distance", 55.0, 20.0) == 80.0  # 3 x 20 + 20 is higher
     stage = PelvisStage(context=StageContext(markerset=MS, calibration=cal))
     p = PelvisStage.Params()
     assert stage.tracker.cfg.fast_side_mm >= 2.5 * p.sd_distance_mm * stage.ref.scale - 1e-9
@@ -251,3 +264,23 @@ def test_a_yaml_of_another_marker_set_is_refused(tmp_path, whole):
     path.write_text("format: qtm-live-calibration/1\nmarkerset: swimmer21\nsurprise: 1\n")
     with pytest.raises(ConfigError, match="other.yaml: .*surprise: unknown key"):
         load_calibration(path, MS)
+
+
+def test_clean_from_a_static_trial_does_not_collapse(trial):
+    """The geometry labeller calibrated from one pose held still: its lengths with the synthetic
+    swimmer's spread label the take (F1 0.99 here); with the thesis's tolerances alone 0.90, and
+    with the static trial's own 0.7 mm SDs taken as the subject's variation 0.77."""
+    from qtm_live.geometry import pelvis_source
+    from qtm_live.geometry.offline import label_take
+    from qtm_live.metrics import score
+    from qtm_live.synth.sets import DEFAULT_SET
+
+    tk = DEFAULT_SET[1].generate()  # the front crawl of tests/data: the subject of `trial`
+    raw = tk.raw.slice_frames(0, 400)
+    clean = read_c3d(TEST_DATA / "synth_d02_front_crawl.clean.c3d")
+    cal = from_trial(static(clean, frame=600), MS)
+    po, src = pelvis_source.detect(raw, MS, cal)
+    result = label_take(raw, MS, calibration=cal, pelvis_owner=po, pelvis_source=src)
+    f, t = np.nonzero(raw.present)
+    labels = result.sample_labels[f, t].astype(np.int64)
+    assert score(f, t, labels, np.asarray(tk.truth.point_label)[t]).f1 > 0.95

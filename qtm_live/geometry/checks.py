@@ -51,16 +51,14 @@ class Context:
         reference keeps it clearly on one side (|mean| > 2 std and > PLANE_MIN_MM), and with a
         calibration also how far from it (mean within the derived tolerance)."""
         ix = self.ref.markerset.index
-        p = self.ref.positions
-        sd = signed_plane_distance(p[:, ix[target]][:, None, :], p[:, ix["SPINE"]], p[:, ix["LWAIST"]], p[:, ix["RWAIST"]])[:, 0]
-        sd = sd[~np.isnan(sd)] * self.ref.scale
         if target in ("SPINE", "LWAIST", "RWAIST"):
             return None  # on the plane by definition
-        if sd.size == 0:  # the calibration never saw it: the T-pose's side
+        mean, std, n = self.ref.plane(ix[target])
+        if n == 0:  # the calibration never saw it: the T-pose's side
             t = self.ref.markerset.tpose_array[None]
             sd = signed_plane_distance(t[:, ix[target]][:, None, :], t[:, ix["SPINE"]], t[:, ix["LWAIST"]], t[:, ix["RWAIST"]])[:, 0]
             sd = sd * self.ref.scale * self.ref._tpose_scale()
-        mean, std = float(np.mean(sd)), float(np.std(sd))
+            mean, std = float(np.mean(sd)), float(np.std(sd))
         margin = tol = None
         if abs(mean) > max(2 * std, PLANE_MIN_MM):
             margin = self.tol.fixed(step, f"{target} side of pelvis plane: margin (25 % of {mean:.0f} mm)", PLANE_MARGIN * abs(mean), "mm")

@@ -75,11 +75,6 @@ class FrameChain:
         self.pelvis = [ix[n] for n in PELVIS]
         self.steps: list[list[LiveTarget]] = []
         varied = ref.has_variation
-        pos = ref.positions
-        sp, lw, rw = (pos[:, ix[n]] for n in PELVIS)
-        normal = np.cross(lw - sp, rw - sp)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            normal = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
         for targets, refs in LIVE_CHAIN:
             step = []
             for t in targets:
@@ -87,13 +82,15 @@ class FrameChain:
                 for r, rigid in refs[t]:
                     mean, std = ref.distance(ix[t], ix[r])
                     # Per-frame values: the reference's per-frame spread is the right scale.
-                    tol = (p.k_std * std + p.distance_base_mm) if varied else (40.0 if rigid else 0.25 * mean + 40.0)
+                    fixed = 40.0 if rigid else 0.25 * mean + 40.0
+                    tol = (p.k_std * std + p.distance_base_mm) if varied else fixed
+                    if ref.thesis_floor:
+                        tol = max(tol, fixed)
                     checks.append(LiveCheck(ix[r], mean, max(tol, p.distance_floor_mm)))
-                sd = np.sum((pos[:, ix[t]] - sp) * normal, axis=-1)
-                sd = sd[~np.isnan(sd)] * ref.scale
-                mean = float(np.mean(sd)) if sd.size else 0.0
-                std = float(np.std(sd)) if sd.size else 0.0
-                step.append(LiveTarget(ix[t], checks, mean, p.k_std * std + p.distance_base_mm + (0.0 if varied else abs(mean) * 0.5)))
+                mean, std, _ = ref.plane(ix[t])
+                fixed = p.k_std * std + p.distance_base_mm + abs(mean) * 0.5
+                tol = p.k_std * std + p.distance_base_mm + (0.0 if varied else abs(mean) * 0.5)
+                step.append(LiveTarget(ix[t], checks, mean, fixed if ref.thesis_floor else tol))
             self.steps.append(step)
 
     def label(self, positions: np.ndarray, usable: np.ndarray, pelvis_points: list[int],

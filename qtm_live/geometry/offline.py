@@ -169,7 +169,7 @@ def label_take(rec: Recording, ms: MarkerSet, *, calibration: Calibration | Reco
     the second against the subject's own geometry measured on the first pass's labels (a whole
     take is a better calibration trial of this subject than any other body). Offline: the
     second pass looks at the whole take."""
-    kwargs = dict(pelvis_owner=pelvis_owner, pelvis_source=pelvis_source, tolerance_params=tolerance_params)
+    kwargs = {"pelvis_owner": pelvis_owner, "pelvis_source": pelvis_source, "tolerance_params": tolerance_params}
     first = _label_once(rec, ms, calibration=calibration, reference=reference, **kwargs)
     if calibration is not None or reference != "auto" or not self_calibrate:
         return first
@@ -208,7 +208,7 @@ def _label_once(rec: Recording, ms: MarkerSet, *, calibration: Calibration | Rec
         lab.used[np.unique(used)] = True
     ref = _reference(lab, ms, calibration, reference, rec.rate)
     result_swaps = pelvis_check.verify_sides(lab, ref)
-    tol = Tolerances(tolerance_params or ToleranceParams(), adaptive_ok=ref.has_variation)
+    tol = Tolerances(tolerance_params or ToleranceParams(), adaptive_ok=ref.has_variation, thesis_floor=ref.thesis_floor)
     ctx = Context(ref, tol)
     result = CleanResult(lab, ref, tol, ms, pelvis_source)
     result.seconds["setup"] = time.perf_counter() - t0

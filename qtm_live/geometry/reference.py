@@ -2,9 +2,12 @@
 
 A calibration (`qtm_live.calibration`: a labelled trial, or a saved YAML) gives not only the
 subject's own distances and angles but their variation over the trial, from which `tolerances`
-derives the per-constraint tolerances. The T-pose has no variation (std 0), nor has a static
-trial (its spread is noise): the thesis's fixed tolerances are then used. A marker the trial
-lacked keeps its mirrored partner's lengths, or, placed from the T-pose, the scaled T-pose's.
+derives the per-constraint tolerances. The T-pose has no variation (std 0): the thesis's fixed
+tolerances are then used. A static trial's spread is noise: its lengths are used with the
+spread of the synthetic swimmer's range of motion at the subject's size (`variation`, the
+reference used without a calibration), and no tolerance below the thesis's (`thesis_floor`).
+A marker the trial lacked keeps its mirrored partner's lengths, or, placed from the T-pose,
+the scaled T-pose's.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import numpy as np
 
 from qtm_live.c3dio import Recording
 from qtm_live.calibration import Calibration, SubjectCalibration, from_trial
+from qtm_live.geometry.match import signed_plane_distance
 from qtm_live.geometry.take import angle_at, nan_mean_std
 from qtm_live.markerset import MarkerSet
 
@@ -30,6 +34,8 @@ class Reference:
     source: str
     scale: float = 1.0
     subject: SubjectCalibration | None = None
+    # whose spread stands in where the subject's was not measured (a static trial)
+    variation: Reference | None = None
 
     @classmethod
     def from_markerset(cls, ms: MarkerSet) -> Reference:
@@ -43,7 +49,14 @@ class Reference:
         sc = cal.subject
         sc.check_markerset(ms)
         poses = cal.trial.positions if cal.trial is not None else sc.body_positions[None]
-        return cls(ms, np.asarray(poses, dtype=np.float64), f"calibration:{name or sc.source}", 1.0, sc)
+        variation = None
+        if sc.static:
+            from qtm_live.geometry.calibration import synthetic_calibration
+
+            rom = synthetic_calibration(ms, ms.reference_height_mm * sc.scale)
+            variation = cls.from_calibration(ms, rom, "synthetic swimmer")
+        src = f"calibration:{name or sc.source}" + (" (static: spread of the synthetic swimmer)" if sc.static else "")
+        return cls(ms, np.asarray(poses, dtype=np.float64), src, 1.0, sc, variation)
 
     # -- statistics -----------------------------------------------------------------------
     def _seen(self, m: int) -> bool:
@@ -63,8 +76,10 @@ class Reference:
             t = self.markerset.tpose_array
             return float(np.linalg.norm(t[a] - t[b]) * self._tpose_scale() * self.scale), 0.0
         if self.subject is not None:
-            sd = self.subject.distance_sd[a, b]
-            return float(self.subject.distance_mean[a, b]) * self.scale, (float(sd) if np.isfinite(sd) else 0.0) * self.scale
+            sd = float(self.subject.distance_sd[a, b])
+            if not np.isfinite(sd):
+                sd = self.variation.distance(a, b)[1] if self.variation is not None else 0.0
+            return float(self.subject.distance_mean[a, b]) * self.scale, sd * self.scale
         d = np.linalg.norm(self.positions[:, a] - self.positions[:, b], axis=-1)
         mean, std, _ = nan_mean_std(d)
         return float(mean) * self.scale, float(std) * self.scale
@@ -78,17 +93,39 @@ class Reference:
             names = self.markerset.labels
             a = self.subject.angle(names[vertex], names[p], names[q])
             if a is not None:
-                return a.mean_deg, a.sd_deg or 0.0
+                if a.sd_deg is None:
+                    return a.mean_deg, self.variation.angle(vertex, p, q)[1] if self.variation is not None else 0.0
+                return a.mean_deg, a.sd_deg
         a = angle_at(self.positions[:, vertex], self.positions[:, p], self.positions[:, q])
         mean, std, _ = nan_mean_std(a)
         return float(mean), float(std)
 
+    def plane(self, m: int) -> tuple[float, float, int]:
+        """Signed distance (mm) of marker m from the pelvis plane (normal cross(LWAIST - SPINE,
+        RWAIST - SPINE)) over the reference's poses: mean, std (the variation's where it stands
+        in) and the number of poses showing it (0: mean and std are 0)."""
+        ix = self.markerset.index
+        p = self.positions
+        sd = signed_plane_distance(p[:, m][:, None, :], p[:, ix["SPINE"]], p[:, ix["LWAIST"]], p[:, ix["RWAIST"]])[:, 0]
+        sd = sd[~np.isnan(sd)] * self.scale
+        if sd.size == 0:
+            return 0.0, 0.0, 0
+        std = float(np.std(sd))
+        if self.variation is not None:
+            std = max(std, self.variation.plane(m)[1])
+        return float(np.mean(sd)), std, int(sd.size)
+
     @property
     def has_variation(self) -> bool:
-        """Whether the reference's spread measures the subject's (not a T-pose or static trial)."""
+        """Whether the reference has a spread to derive tolerances from (the T-pose has not)."""
         if self.subject is not None:
-            return not self.subject.static
+            return not self.subject.static or self.variation is not None
         return self.positions.shape[0] > 1
+
+    @property
+    def thesis_floor(self) -> bool:
+        """No tolerance below the thesis's: the spread is not the subject's own (static trial)."""
+        return self.variation is not None
 
     # -- subject scale ----------------------------------------------------------------------
     def pelvis_size(self) -> float:

@@ -44,8 +44,12 @@ class Tolerances:
     params: ToleranceParams
     adaptive_ok: bool  # the reference has variation to derive from
     used: list[ToleranceUse] = field(default_factory=list)
+    # the variation is not the subject's own (a static trial): never below the thesis's values
+    thesis_floor: bool = False
 
     def _record(self, step: str, what: str, thesis: float | None, used: float, unit: str, source: str) -> float:
+        if self.thesis_floor and thesis is not None and source == "calibration" and used < thesis:
+            used, source = thesis, "thesis"
         self.used.append(ToleranceUse(step, what, thesis, float(used), unit, source))
         return float(used)
 
