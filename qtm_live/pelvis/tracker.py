@@ -231,7 +231,7 @@ class PelvisTracker:
             points = [-1 if k < 0 else index_of.get(k, -1) for k in self.keys.tolist()]
             measured = sum(p >= 0 for p in points)
         every = self.cfg.challenge_every
-        if measured >= 2 and self.has_identity and every and self.t % every == 0:
+        if measured >= 1 and self.has_identity and every and self.t % every == 0:
             points = self._challenge(slots, pos64, keys, points, labels, label_index)
         if self.est is not None:
             e = self.est  # est.mean(axis=0): numpy sums the three rows in order

@@ -64,7 +64,7 @@ class PelvisParams(StageParams):
     template_from_variation: bool = True
     # Uncalibrated: how often a tracked pelvis that fits the body poorly is challenged by the
     # other candidates (qtm_live.pelvis.tracker, `challenge_every`); 0 switches it off.
-    challenge_s: float = Field(0.25, ge=0)
+    challenge_s: float = Field(0.1, ge=0)
     challenge_above_mm: float = Field(40.0, ge=0)
     decoy_margin_mm: float = Field(5.0, ge=0)
     # Tracking.
