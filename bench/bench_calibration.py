@@ -122,13 +122,20 @@ def main() -> int:
             pipe = make_pipeline(ms, raw.rate, ckpt, cal, label_params={"seed": seed})
             r = run_take(name, raw, truth, pipe, ms, time.perf_counter() - t0)
             s = r["scores"]
+            lstm = next(st for st in pipe.stages if st.name == "label_lstm")
+            tuned = lstm._ckpt.record.get("calibration", {})
+            how = (
+                f"fine-tuned on {tuned['on']}, {tuned['stopped']}"
+                if "on" in tuned
+                else f"geometry only: {tuned.get('why')}"
+            )
             accs.append(100 * s.mean_frame_accuracy)
             low = " ".join(
                 f"{x.name} {100 * x.recall:.0f}%" for x in s.per_label if x.recall < 0.98
             )
             print(
                 f"label seed {seed}: acc {100 * s.mean_frame_accuracy:6.2f}%  F1 {100 * s.f1:6.2f}%  "
-                f"(calibration {r['build_s']:.0f} s){'  recall below 98%: ' + low if low else ''}",
+                f"({how}; {r['build_s']:.0f} s){'  recall below 98%: ' + low if low else ''}",
                 flush=True,
             )
         mean = float(np.mean(accs))

@@ -301,14 +301,22 @@ def _subject_scale(pos: np.ndarray, ms: MarkerSet) -> float:
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation R and translation t minimising sum w |R src + t - dst|^2 (rows are points)."""
-    w = w / w.sum()
-    cs, cd = w @ src, w @ dst
-    h = ((src - cs) * w[:, None]).T @ (dst - cd)
+    """Rotations R (F, 3, 3) and translations t (F, 3) minimising sum_k w |R src_k + t - dst_k|^2
+    per frame: src (K, 3) or (F, K, 3), dst (F, K, 3), weights w (F, K) (0 where a point is
+    missing; its dst may then be NaN). One batched SVD for every frame."""
+    w = w / w.sum(axis=-1, keepdims=True)
+    src = np.broadcast_to(src, dst.shape)
+    dst = np.where(w[..., None] > 0, dst, 0.0)
+    cs = np.einsum("fk,fkj->fj", w, src)
+    cd = np.einsum("fk,fkj->fj", w, dst)
+    h = np.einsum("fk,fki,fkj->fij", w, src - cs[:, None], dst - cd[:, None])
     u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return r, cd - r @ cs
+    d = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
+    d[d == 0] = 1.0
+    fix = np.ones((len(d), 3))
+    fix[:, 2] = d
+    r = np.swapaxes(vt, 1, 2) @ (fix[:, :, None] * np.swapaxes(u, 1, 2))
+    return r, cd - np.einsum("fij,fj->fi", r, cs)
 
 
 def _assemble_pelvis(
@@ -334,28 +342,22 @@ def _assemble_pelvis(
     usable = (n_pel >= 2) & (vis.sum(axis=1) >= 3)
     # Template in the T-pose frame, scaled; measured markers then refitted to the data.
     template = ms.tpose_array[it] * scale
+    weight = np.where(vis, w, 0.0)[usable]
+    dst, use = pts[usable], vis[usable]
     for _ in range(8):
-        acc = np.zeros_like(template)
-        cnt = np.zeros(len(names))
-        for f in np.flatnonzero(usable):
-            v = vis[f]
-            r, t = _kabsch(template[v], pts[f, v], w[v])
-            acc[v] += (pts[f, v] - t) @ r  # into template coordinates: R^T (p - t)
-            cnt[v] += 1
+        r, t = _kabsch(template, dst, weight)
+        local = np.einsum("fji,fkj->fki", r, dst - t[:, None])  # into template coordinates
+        cnt = use.sum(axis=0)
         got = (cnt > 0) & measured[it]
         new = template.copy()
-        new[got] = acc[got] / cnt[got, None]
-        if np.abs(new - template).max() < 0.01:
-            template = new
-            break
+        new[got] = np.where(use[..., None], local, 0.0).sum(axis=0)[got] / cnt[got, None]
+        done = np.abs(new - template).max() < 0.01
         template = new
-    fill = usable & ~whole
-    for f in np.flatnonzero(fill):
-        v = vis[f]
-        r, t = _kabsch(template[v], pts[f, v], w[v])
-        for j in range(3):
-            if not seen[f, j]:
-                pel[f, j] = r @ template[j] + t
+        if done:
+            break
+    r, t = _kabsch(template, dst, weight)
+    fitted = np.einsum("fij,kj->fki", r, template[:3]) + t[:, None]
+    pel[usable] = np.where(seen[usable][..., None], pel[usable], fitted)
     gap = max(1, round(INTERPOLATE_S * rate))
     for j in range(3):
         pel[:, j] = _interpolate_short_gaps(pos[:, ip[j]], pel[:, j], gap)
@@ -458,10 +460,12 @@ def _assume_missing(
             local[:, m] = target
             a_pts = local[:, anchors]
             ok = np.isfinite(a_pts[..., 0])
-            for f in np.flatnonzero(ok.sum(axis=1) >= 3):
-                v = ok[f]
-                r, t = _kabsch(mean_a[v], a_pts[f, v], np.ones(int(v.sum())))
-                local[f, m] = r @ target + t
+            fit = (
+                ok.sum(axis=1) >= 3
+            )  # frames where the anchors carry it, else rigid with the pelvis
+            if fit.any():
+                r, t = _kabsch(mean_a, a_pts[fit], ok[fit].astype(float))
+                local[fit, m] = np.einsum("fij,j->fi", r, target) + t
             how[m] = "markerset"
         back = np.einsum("fji,fj->fi", rot, local[:, m] - trans)  # body -> world: R^T (p - t)
         filled[:, m] = back
@@ -478,8 +482,8 @@ def _tpose_placement(
     src = scale * tb[anchors]
     if len(anchors) >= 3:
         w = 1.0 / np.maximum(np.sum((src - scale * tb[m]) ** 2, axis=1), 1.0)
-        r, t = _kabsch(src, mean_a, w)
-        return r @ (scale * tb[m]) + t
+        r, t = _kabsch(src, mean_a[None], w[None])
+        return r[0] @ (scale * tb[m]) + t[0]
     return np.mean(mean_a + scale * (tb[m] - tb[anchors]), axis=0)
 
 

@@ -253,6 +253,8 @@ def test_yaml_round_trip(tmp_path, trial):
     ga, gb = Reference.from_calibration(MS, loaded), Reference.from_calibration(MS, cal)
     assert ga.distance(IX["LKNEE"], IX["LHIP"]) == gb.distance(IX["LKNEE"], IX["LHIP"])
     assert ga.has_variation and ga.positions.shape[0] == 1
+    for name in ("RHAND", "LKNEE", "STOM"):  # distances from the pelvis plane, and their spread
+        assert ga.plane(IX[name])[:2] == pytest.approx(gb.plane(IX[name])[:2], abs=0.01)
     assert finetune_trials(loaded, 25) == ([], "a saved calibration (no trial)")
 
 

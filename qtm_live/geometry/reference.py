@@ -106,6 +106,13 @@ class Reference:
         in) and the number of poses showing it (0: mean and std are 0)."""
         ix = self.markerset.index
         p = self.positions
+        if self.subject is not None and p.shape[0] == 1 and not self.subject.guessed[m]:
+            # a saved calibration: its mean pose, and the spread it measured (the body frame's z
+            # is the pelvis plane's normal)
+            mean, std = self.subject.plane(self.markerset.labels[m])
+            if std is None:
+                std = self.variation.plane(m)[1] if self.variation is not None else 0.0
+            return mean * self.scale, std * self.scale, 1
         sd = signed_plane_distance(p[:, m][:, None, :], p[:, ix["SPINE"]], p[:, ix["LWAIST"]], p[:, ix["RWAIST"]])[:, 0]
         sd = sd[~np.isnan(sd)] * self.scale
         if sd.size == 0:
