@@ -76,6 +76,7 @@ async def measure(seconds: float, config: str | None) -> dict:
         "source_to_pipeline_out_ms": st.latency_ms,
         "stages": dict(st.stages),
         "dropped_frames": dict(st.dropped_frames),
+        "after_publish": st.extra.get("after_publish"),
         "stage_names": [s.name for s in pipeline.stages],
         "latency_samples_ms": [round(float(x), 4) for x in lat],
         "stage_samples_ms": {k: [round(x / 1e6, 5) for x in t.samples] for k, t in pipeline.timers.items()},
@@ -107,6 +108,10 @@ def main(argv=None) -> dict:
               f"p99 {ref.ms_rel(lat['p99_ms'])}")
     if res.get("dropped_frames"):
         print("  drop counters: " + ", ".join(f"{k} {v}" for k, v in res["dropped_frames"].items()))
+    if res.get("after_publish"):
+        ap = res["after_publish"]
+        print(f"  after publishing (worker thread): {ap['checked']} frames checked, {ap['dropped']} dropped "
+              f"while behind, {ap['failed']} failed")
     for k, v in res["stages"].items():
         print(f"  stage {k}: median {ref.ms_rel(v['median_ms'], 3)}, p99 {ref.ms_rel(v['p99_ms'], 3)}")
     if a.json:

@@ -13,7 +13,11 @@ class ConsoleSink:
         self.frames = 0
 
     def on_session(self, session: SessionInfo) -> None:
-        print(f"session {session.session_id}: {session.source} at {session.rate:g} Hz", file=self.stream, flush=True)
+        print(
+            f"session {session.session_id}: {session.source} at {session.rate:g} Hz",
+            file=self.stream,
+            flush=True,
+        )
 
     def on_frame(self, frame) -> None:
         self.frames += 1
@@ -29,8 +33,14 @@ class ConsoleSink:
             f"latency {lat.get('median_ms', 0):.2f}/{lat.get('p99_ms', 0):.2f} ms (median/p99)  "
             f"dropped {drops}  frames {self.frames}"
         )
+        shed = stats.dropped_frames.get("shed", 0)
+        if shed:
+            line += f" (shed to keep up {shed})"
         if stats.disagreement_rate is not None:
             line += f"  disagreement {100 * stats.disagreement_rate:.1f}%"
+        checked = stats.extra.get("after_publish") or {}
+        if checked.get("dropped"):
+            line += f" (cross-check skipped {checked['dropped']} frames)"
         print(line, file=self.stream, flush=True)
 
     async def aclose(self) -> None:

@@ -24,6 +24,12 @@ class DropOldestQueue:
         self._ready = asyncio.Event()
         self.dropped = 0
         self.accepted = 0
+        self.last_droppable = False  # whether the item `get` returned last may be shed
+
+    @property
+    def frames_waiting(self) -> int:
+        """Droppable items (frames) queued now."""
+        return self._frames
 
     def __len__(self) -> int:
         return len(self._items)
@@ -47,6 +53,7 @@ class DropOldestQueue:
 
     def get_nowait(self) -> Any:
         droppable, item = self._items.popleft()
+        self.last_droppable = droppable
         if droppable:
             self._frames -= 1
         if not self._items:

@@ -46,6 +46,10 @@ class LiveOptions:
     console: bool = True
     duration: float | None = None
     exit_at_end: bool = False
+    # Bounded lag: a frame that waited longer than this since receipt is shed when a newer
+    # one waits (None: never); likewise one with more than max_waiting_frames behind it.
+    max_lag_ms: float | None = 50.0
+    max_waiting_frames: int | None = None
     source_overrides: dict[str, Any] = field(default_factory=dict)
 
 
@@ -118,6 +122,8 @@ class LiveApp:
             source_drops=self.source.drops,
             on_decoded=lambda f: self.source.note_frame_number(f.number),
             after_item=self.source.resume_if_drained,
+            max_lag_ms=o.max_lag_ms,
+            max_waiting_frames=o.max_waiting_frames,
         )
         # Everything built so far lives for the whole run: keep it out of the cyclic GC's
         # scans, which otherwise show up as multi-millisecond stalls in the latency tail.

@@ -1,7 +1,10 @@
 """Run a recording through the same causal pipeline as the live loop, as fast as it goes.
 
 Used by `qtm-live label` (relabelling archives, scoring labellers against truth) and by the
-benchmarks. Frames are fed one by one exactly as the live runtime feeds them.
+benchmarks. Frames are fed one by one exactly as the live runtime feeds them, every stage in
+order on this thread, none skipped. The after-publish stages (the geometry cross-check) change
+no label, so they run only when asked (`monitors=True`): right after each frame's `step`, in
+order, never on the live runtime's worker thread and never dropped.
 """
 
 from __future__ import annotations
@@ -40,17 +43,30 @@ class Assignments:
 
 
 def label_recording(
-    rec: Recording, pipeline: Pipeline, markerset: MarkerSet, *, keep_positions: bool = True
+    rec: Recording,
+    pipeline: Pipeline,
+    markerset: MarkerSet,
+    *,
+    keep_positions: bool = True,
+    monitors: bool = False,
 ) -> Assignments:
-    """Feed every frame of `rec` through `pipeline`; collect a row for every input point."""
+    """Feed every frame of `rec` through `pipeline`; collect a row for every input point.
+    With `monitors`, the after-publish stages run on each output too and `extra` gets their
+    mean disagreement rate (`disagreement_rate`, None when they report none)."""
     pipeline.reset()
     rows_f, rows_p, rows_l, rows_c = [], [], [], []
     n_m = markerset.n_markers
     lab_pos = np.full((rec.n_frames, n_m, 3), np.nan, np.float32) if keep_positions else None
     lab_status = np.zeros((rec.n_frames, n_m), np.uint8) if keep_positions else None
+    disagreements: list[float] = []
     t0 = time.perf_counter()
     for i, frame in enumerate(recording_frames(rec)):
         out = pipeline.step(frame)
+        if monitors:
+            watched = pipeline.observe(out)
+            dis = None if watched is None else watched.meta.get("disagreement")
+            if isinstance(dis, dict) and "fraction" in dis:
+                disagreements.append(float(dis["fraction"]))
         rows_f.append(np.full(len(frame), i, np.int32))
         rows_p.append(frame.ids.astype(np.int32))
         lab, conf = _labels_for_inputs(frame, out)
@@ -61,7 +77,7 @@ def label_recording(
             lab_pos[i, out.labels[sel]] = out.positions[sel]
             lab_status[i, out.labels[sel]] = out.status[sel]
     seconds = time.perf_counter() - t0
-    cat = lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)  # noqa: E731
+    cat = lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)
     return Assignments(
         frame=cat(rows_f, np.int32),
         point=cat(rows_p, np.int32),
@@ -71,7 +87,12 @@ def label_recording(
         n_frames=rec.n_frames,
         labelled_positions=lab_pos,
         labelled_status=lab_status,
+        extra={"disagreement_rate": _mean(disagreements)} if monitors else {},
     )
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
 
 
 def _labels_for_inputs(inp: Frame, out: Frame) -> tuple[np.ndarray, np.ndarray]:
@@ -104,7 +125,9 @@ def write_assignments_csv(path: str | Path, a: Assignments, labels: list[str]) -
             w.writerow(["frame", "point", "label", "confidence"])
             lab_names = names[a.label.astype(np.int64) + 1]
             conf = np.where(a.label >= 0, a.confidence, 0.0)
-            for f, p, lab, c in zip(a.frame.tolist(), a.point.tolist(), lab_names.tolist(), conf.tolist()):
+            for f, p, lab, c in zip(
+                a.frame.tolist(), a.point.tolist(), lab_names.tolist(), conf.tolist()
+            ):
                 w.writerow([f, p, lab, f"{c:.4f}"])
     except OSError as exc:
         raise InputFileError(f"{path}: cannot write ({exc.strerror or exc})") from None

@@ -9,12 +9,16 @@ Config (configs/pipeline.yaml):
 
 A monitor stage (a cross-check, say) never changes what is published, so it runs after the
 sinks have the frame, off the latency path; it sees the published frame's measured points.
+Offline (qtm_live.offline) a caller runs `observe` right after `step`, in order; the live
+runtime hands the monitors to a worker thread (`run_monitors_on`, qtm_live/after_publish.py),
+and then their resets and rate changes are queued to it in order with the frames.
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +26,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from qtm_live.config_io import load_yaml_model
+from qtm_live.errors import ConfigError
 from qtm_live.frame import Frame, Status
 from qtm_live.stages.base import Stage, StageContext, build_stage
 
@@ -34,6 +39,8 @@ class StageEntry(BaseModel):
     params: dict[str, Any] = Field(default_factory=dict)
     enabled: bool = True
     after_publish: bool = False
+    # the stage (by name) whose evidence this one takes: Pipeline.from_config hands it over
+    evidence_from: str | None = None
 
 
 class PipelineConfig(BaseModel):
@@ -57,25 +64,37 @@ class StageTimer:
         self.samples.append(ns)
 
     def summary_ms(self) -> dict[str, float]:
-        if not self.samples:
+        samples = tuple(self.samples)  # one copy: a worker thread may be adding to the window
+        if not samples:
             return {"median_ms": 0.0, "p99_ms": 0.0, "n": 0}
-        a = np.fromiter(self.samples, dtype=np.int64) / 1e6
-        return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "n": int(a.size)}
+        a = np.array(samples, dtype=np.int64) / 1e6
+        return {
+            "median_ms": float(np.median(a)),
+            "p99_ms": float(np.percentile(a, 99)),
+            "n": int(a.size),
+        }
 
 
 class Pipeline:
     """Runs frames through stages in order; times each stage."""
 
-    def __init__(self, stages: list[Stage], timing_window: int = 2000, monitors: list[Stage] | None = None):
+    monitors_feed_labels = False  # a stage before publishing takes a monitor's evidence
+
+    def __init__(
+        self, stages: list[Stage], timing_window: int = 2000, monitors: list[Stage] | None = None
+    ):
         self.stages = stages
         self.monitors = list(monitors or [])
         self.timers = {self._key(i, s): StageTimer(timing_window) for i, s in enumerate(stages)}
         n = len(stages)
         self.monitor_timers = {
-            self._key(n + i, s) + " (after publish)": StageTimer(timing_window) for i, s in enumerate(self.monitors)
+            self._key(n + i, s) + " (after publish)": StageTimer(timing_window)
+            for i, s in enumerate(self.monitors)
         }
         self.frames_processed = 0
         self._last_number: int | None = None  # the last frame number stepped (see step)
+        # Where the monitors' resets and rate changes run: here, or queued to their worker.
+        self._monitor_calls: Callable[..., None] | None = None
 
     @staticmethod
     def _key(i: int, stage: Stage) -> str:
@@ -90,7 +109,21 @@ class Pipeline:
         ]
         stages = [s for e, s in built if not e.after_publish]
         monitors = [s for e, s in built if e.after_publish]
-        return cls(stages, timing_window=config.timing_window, monitors=monitors)
+        pipe = cls(stages, timing_window=config.timing_window, monitors=monitors)
+        # Evidence one stage hands another (the geometry's votes to the fuse stage), wired
+        # here where it shows in the config; a monitor feeding a published stage means the
+        # monitors change what is published, so offline runs must run them (qtm_live.offline).
+        for i, e in enumerate(config.stages):
+            if e.enabled and e.evidence_from is not None:
+                source = next((s for f, s in built if f.stage == e.evidence_from), None)
+                if source is None:
+                    raise ConfigError(
+                        f"stages.{i}: evidence_from {e.evidence_from!r}: no enabled stage of that name"
+                    )
+                consumer = next(s for f, s in built if f is e)
+                consumer.connect(source)
+                pipe.monitors_feed_labels |= source in monitors and not e.after_publish
+        return pipe
 
     @property
     def delay_frames(self) -> int:
@@ -98,13 +131,34 @@ class Pipeline:
         return sum(s.delay_frames for s in self.stages)
 
     def reset(self) -> None:
-        for s in self.stages + self.monitors:
+        for s in self.stages:
             s.reset()
+        self._to_monitors(self._reset_monitors)
         self.frames_processed = 0
         self._last_number = None
 
     def on_rate_change(self, rate: float) -> None:
-        for s in self.stages + self.monitors:
+        for s in self.stages:
+            s.on_rate_change(rate)
+        self._to_monitors(self._monitors_rate_change, rate)
+
+    def run_monitors_on(self, call: Callable[..., None] | None) -> None:
+        """Route the monitors' resets and rate changes through `call(fn, *args)` (a worker
+        thread's queue, where their frames go too), or back to this thread with None."""
+        self._monitor_calls = call
+
+    def _to_monitors(self, fn: Callable[..., None], *args: Any) -> None:
+        if self._monitor_calls is None:
+            fn(*args)
+        else:
+            self._monitor_calls(fn, *args)
+
+    def _reset_monitors(self) -> None:
+        for s in self.monitors:
+            s.reset()
+
+    def _monitors_rate_change(self, rate: float) -> None:
+        for s in self.monitors:
             s.on_rate_change(rate)
 
     def step(self, frame: Frame) -> Frame:

@@ -3,6 +3,15 @@
 The source (network) only enqueues; this task takes frames off the queue, runs the causal
 pipeline, hands the output to every sink and publishes a Stats record every interval. One bad
 frame is logged and counted, never allowed to stop the loop.
+
+Off the latency path: the after-publish stages (a cross-check) run on a worker thread fed by a
+bounded queue that drops its oldest frame when behind (qtm_live/after_publish.py). The worker
+runs while this loop waits for frames and is paused while it has frames to label.
+
+Bounded lag: when the loop falls behind the source, a frame that waited longer than
+`max_lag_ms` since receipt, or that has more than `max_waiting_frames` frames queued behind
+it, is shed (not labelled; the newest frame is always labelled) and counted. The stages see a
+shed frame as a gap in the frame numbers. Frames of a lossless source are never shed.
 """
 
 from __future__ import annotations
@@ -13,9 +22,11 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import replace
+from typing import Literal
 
 import numpy as np
 
+from qtm_live.after_publish import AfterPublishWorker
 from qtm_live.frame import Frame
 from qtm_live.frame_queue import DropOldestQueue
 from qtm_live.log_limit import LimitedLog
@@ -57,6 +68,10 @@ class Runtime:
         on_decoded: Callable[[Frame], None] | None = None,
         after_item: Callable[[], None] | None = None,
         latency_window: int = 2000,
+        after_publish: Literal["thread", "inline"] = "thread",
+        after_publish_queue: int = 8,
+        max_lag_ms: float | None = None,
+        max_waiting_frames: int | None = None,
     ):
         self.pipeline = pipeline
         self.sinks = list(sinks)
@@ -67,6 +82,12 @@ class Runtime:
         self.on_stats = on_stats
         self.on_decoded = on_decoded
         self.after_item = after_item
+        self.after_publish = after_publish
+        self.after_publish_queue = after_publish_queue
+        self.worker: AfterPublishWorker | None = None  # while run() runs, with monitors
+        self.max_lag_ms = max_lag_ms
+        self.max_waiting_frames = max_waiting_frames
+        self.frames_shed = 0
         self.decode_errors = 0
         # what can fail on every frame is logged at most once a second, with a count
         self._log_decode_failed = LimitedLog(log)
@@ -129,8 +150,22 @@ class Runtime:
             self._note_disagreement(out)
         return out
 
+    def shed(self, frame: Frame, queue: DropOldestQueue) -> bool:
+        """Whether to skip `frame` (just taken off `queue`) to catch up: only when a newer
+        frame waits behind it, and it waited too long or too many frames wait."""
+        if not queue.last_droppable:
+            return False  # a lossless source's frame, or a control item
+        waiting = queue.frames_waiting
+        if waiting == 0:
+            return False  # the newest frame is always labelled
+        if self.max_waiting_frames is not None and waiting > self.max_waiting_frames:
+            return True
+        if self.max_lag_ms is not None and frame.received_ns > 0:
+            return time.perf_counter_ns() - frame.received_ns > self.max_lag_ms * 1e6
+        return False
+
     def observe(self, out: Frame) -> None:
-        """Run the monitor stages on a frame already handed to the sinks."""
+        """Run the monitor stages on a frame already handed to the sinks (on this thread)."""
         try:
             watched = self.pipeline.observe(out)
         except Exception:  # noqa: BLE001 - a failing monitor must not stop labelling
@@ -162,7 +197,16 @@ class Runtime:
         drops = dict(self.source_drops())
         drops["pipeline_errors"] = self.frames_failed
         drops["decode_errors"] = self.decode_errors
-        dis = float(np.mean(self.disagreements)) if self.disagreements else None
+        drops["shed"] = self.frames_shed
+        dis_window = tuple(self.disagreements)  # one copy: the worker thread appends to it
+        dis = float(np.mean(dis_window)) if dis_window else None
+        extra = {
+            "frames": self.frames_done,
+            "delay_frames": self.pipeline.delay_frames,
+            "shed": self.frames_shed,
+        }
+        if self.worker is not None:
+            extra["after_publish"] = self.worker.summary()
         return Stats(
             input_fps=self.frames_in.rate(now),
             output_fps=self.frames_out.rate(now),
@@ -171,7 +215,7 @@ class Runtime:
             source_state=self.source_state(),
             latency_ms=latency,
             disagreement_rate=dis,
-            extra={"frames": self.frames_done, "delay_frames": self.pipeline.delay_frames},
+            extra=extra,
         )
 
     def publish_stats(self) -> Stats:
@@ -186,9 +230,14 @@ class Runtime:
     async def run(self, queue: DropOldestQueue, *, stop_on_take_end: bool = False) -> str:
         """Consume until the source finishes (or a take ends, if asked). Returns the reason."""
         stats_task = asyncio.create_task(self._stats_loop())
+        self._start_worker()
         try:
             while True:
+                if self.worker is not None and not len(queue):
+                    self.worker.resume()  # nothing to label: the after-publish stages may run
                 item = await queue.get()
+                if self.worker is not None:
+                    self.worker.pause()
                 if self.after_item is not None:
                     self.after_item()
                 if hasattr(item, "to_frame"):  # a raw packet from the network source
@@ -196,9 +245,18 @@ class Runtime:
                     if item is None:
                         continue
                 if isinstance(item, Frame):
+                    if self.shed(item, queue):
+                        self.frames_shed += 1
+                        continue
                     out = self.handle_frame(item)
-                    if out is not None and self.pipeline.monitors:
-                        await asyncio.sleep(0)  # let the sinks' writers send before monitoring
+                    if out is None:
+                        continue
+                    # Let the sinks' writers send this frame, and the source read (and stamp)
+                    # what has arrived, before the after-publish stages get it.
+                    await asyncio.sleep(0)
+                    if self.worker is not None:
+                        self.worker.submit(out)
+                    elif self.pipeline.monitors:
                         self.observe(out)
                 elif isinstance(item, SessionStarted):
                     self.handle_session(item)
@@ -214,7 +272,21 @@ class Runtime:
                     return item.reason
         finally:
             stats_task.cancel()
+            self._stop_worker()
             self.publish_stats()
+
+    def _start_worker(self) -> None:
+        if not self.pipeline.monitors or self.after_publish != "thread":
+            return
+        self.worker = AfterPublishWorker(
+            self.pipeline.observe, self._note_disagreement, maxsize=self.after_publish_queue
+        ).start()
+        self.pipeline.run_monitors_on(self.worker.call)
+
+    def _stop_worker(self) -> None:
+        if self.worker is not None:
+            self.pipeline.run_monitors_on(None)
+            self.worker.close()
 
     def _decode(self, raw) -> Frame | None:
         try:

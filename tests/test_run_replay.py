@@ -53,7 +53,7 @@ def test_run_command_replays_a_file_to_the_end(shared_c3d, tmp_path):
     write_c3d(short, read_c3d(shared_c3d("raw_kneeltorun_240hz.c3d")).slice_frames(0, 240))
     out = subprocess.run(
         [sys.executable, "-m", "qtm_live.cli", "run", "--replay", str(short), "--speed", "max", "--no-ws"],
-        capture_output=True, text=True, timeout=60,
+        check=False, capture_output=True, text=True, timeout=60,
     )
     assert out.returncode == 0, out.stderr
     assert "stopped: take ended" in out.stdout
@@ -65,7 +65,7 @@ def test_run_command_bad_input_is_one_line_error(tmp_path):
     bad.write_bytes(b"\0" * 100)
     out = subprocess.run(
         [sys.executable, "-m", "qtm_live.cli", "run", "--replay", str(bad), "--no-ws"],
-        capture_output=True, text=True, timeout=60,
+        check=False, capture_output=True, text=True, timeout=60,
     )
     assert out.returncode == 2
     assert "bad.c3d" in out.stderr and "Traceback" not in out.stderr
@@ -122,9 +122,11 @@ async def test_live_source_falling_behind_drops_oldest_and_counts(shared_c3d):
             return frame
 
     app, sink = await _replay_through(rec, Pipeline([_VerySlow()]), speed=1.0, overrides={"queue_size": 8})
-    dropped = app.source.queue.dropped
-    assert dropped > 0
-    assert len(sink.frames) + dropped == app.source.frames_received
+    dropped = app.source.queue.dropped  # the source's queue overflowed
+    shed = app.runtime.frames_shed  # frames that waited past max_lag_ms were skipped
+    assert dropped + shed > 0
+    assert len(sink.frames) + dropped + shed == app.source.frames_received
+    assert app.runtime.stats().dropped_frames["shed"] == shed
 
 
 async def test_a_looping_replay_labels_every_loop_as_the_first():

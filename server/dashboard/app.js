@@ -169,7 +169,8 @@ function updatePanel() {
   if (s) {
     $("input-fps").textContent = fmt(s.input_fps, 0);
     const dropped = Object.values(s.dropped_frames ?? {}).reduce((a, b) => a + b, 0);
-    $("dropped").textContent = `${dropped} · this view ${s.client_dropped}`;
+    const shed = s.dropped_frames?.shed ?? 0;  // skipped by the labeller to keep its lag bounded
+    $("dropped").textContent = `${dropped}${shed ? ` (shed ${shed})` : ""} · this view ${s.client_dropped}`;
     $("qtm-state").textContent = s.source_state;
     $("clients").textContent = String(s.clients);
     $("disagreement").textContent = s.disagreement_rate === null ? "—" : `${(100 * s.disagreement_rate).toFixed(1)} %`;

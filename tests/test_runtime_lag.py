@@ -1,0 +1,116 @@
+"""Bounded lag: a pipeline slower than the frame rate sheds old frames (the newest wins), counts
+them, and its lag stays bounded instead of growing with the backlog."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+
+from qtm_live.frame import Frame
+from qtm_live.frame_queue import DropOldestQueue
+from qtm_live.markerset import load_markerset
+from qtm_live.pipeline import Pipeline
+from qtm_live.runtime import Runtime
+from qtm_live.source_events import SourceFinished
+from qtm_live.stages.passthrough import PassThrough
+from tests.test_source import CollectSink
+
+PERIOD_S = 0.010  # 100 Hz in
+STEP_S = 0.030  # the fake pipeline needs three frame periods per frame
+N_FRAMES = 100
+
+
+class _Slow(PassThrough):
+    name = "test_slow"
+
+    def step(self, frame: Frame) -> Frame:
+        time.sleep(STEP_S)  # blocks the loop, as CPU work would
+        return frame
+
+
+async def _network(queue: DropOldestQueue, sent_ns: dict[int, int]) -> None:
+    """Frames due every PERIOD_S; like a socket, whatever arrived while the loop was busy is
+    read (and stamped) at once when the loop next runs."""
+    t0 = time.perf_counter_ns()
+    n = 0
+    while n < N_FRAMES:
+        now = time.perf_counter_ns()
+        while n < N_FRAMES and t0 + int(n * PERIOD_S * 1e9) <= now:
+            sent_ns[n] = t0 + int(n * PERIOD_S * 1e9)
+            queue.put_nowait(
+                Frame(n, n * 10_000, np.zeros((2, 3), np.float32), np.arange(2), received_ns=now)
+            )
+            n += 1
+        await asyncio.sleep(0.002)
+    queue.put_nowait(SourceFinished("done"), droppable=False)
+
+
+async def _run(max_lag_ms: float | None) -> tuple[Runtime, CollectSink, np.ndarray]:
+    sink = CollectSink()
+    runtime = Runtime(
+        Pipeline([_Slow()]), [sink], load_markerset(), stats_interval=60, max_lag_ms=max_lag_ms
+    )
+    queue = DropOldestQueue(1000)
+    sent: dict[int, int] = {}
+    net = asyncio.create_task(_network(queue, sent))
+    assert await asyncio.wait_for(runtime.run(queue), 30) == "done"
+    await net
+    lag_ms = np.array([(f.emitted_ns - sent[f.number]) / 1e6 for f in sink.frames])
+    return runtime, sink, lag_ms
+
+
+async def test_a_slow_pipeline_sheds_old_frames_and_its_lag_stays_bounded():
+    runtime, sink, lag_ms = await _run(max_lag_ms=50.0)
+    numbers = [f.number for f in sink.frames]
+    shed = runtime.frames_shed
+    assert shed > 0 and len(numbers) + shed == N_FRAMES  # every frame published or counted
+    assert numbers == sorted(set(numbers)) and numbers[-1] == N_FRAMES - 1  # the newest wins
+    st = runtime.stats()
+    assert st.dropped_frames["shed"] == shed and st.extra["shed"] == shed
+    # at most the limit, the frame's own step and one step's wait to be read, with slack
+    assert lag_ms.max() < 50 + 2 * 1000 * STEP_S + 150, lag_ms.max()
+    # the lag does not grow: the last frames wait no longer than the first ones after the limit
+    assert np.median(lag_ms[-10:]) < 50 + 2 * 1000 * STEP_S + 150
+
+
+async def test_without_shedding_the_same_pipeline_falls_further_and_further_behind():
+    runtime, sink, lag_ms = await _run(max_lag_ms=None)
+    assert runtime.frames_shed == 0 and len(sink.frames) == N_FRAMES
+    assert lag_ms[-1] > 1000  # three periods of work per period of input: seconds behind at the end
+
+
+async def test_frames_of_a_lossless_source_are_never_shed():
+    sink = CollectSink()
+    runtime = Runtime(
+        Pipeline([PassThrough()]),
+        [sink],
+        load_markerset(),
+        stats_interval=60,
+        max_lag_ms=1.0,
+        max_waiting_frames=1,
+    )
+    queue = DropOldestQueue(100)
+    old = time.perf_counter_ns() - 10**9  # a second old
+    for n in range(20):
+        queue.put_nowait(
+            Frame(n, n, np.zeros((1, 3), np.float32), np.arange(1), received_ns=old),
+            droppable=False,
+        )
+    queue.put_nowait(SourceFinished("done"), droppable=False)
+    await runtime.run(queue)
+    assert runtime.frames_shed == 0 and len(sink.frames) == 20
+
+
+async def test_more_frames_waiting_than_allowed_sheds_down_to_the_newest():
+    sink = CollectSink()
+    runtime = Runtime(
+        Pipeline([PassThrough()]), [sink], load_markerset(), stats_interval=60, max_waiting_frames=2
+    )
+    queue = DropOldestQueue(100)
+    for n in range(10):  # a burst: ten frames read at once
+        queue.put_nowait(Frame(n, n, np.zeros((1, 3), np.float32), np.arange(1)))
+    queue.put_nowait(SourceFinished("done"), droppable=False)
+    await runtime.run(queue)
+    assert [f.number for f in sink.frames] == [7, 8, 9] and runtime.frames_shed == 7
