@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 PEERS = str(ROOT / "bench" / "e2e_peers.py")
 
 
-async def measure(seconds: float, config: str | None) -> dict:
+async def measure(seconds: float, config: str | None, max_lag_ms: float | None = 50.0) -> dict:
     from qtm_live.live import LiveApp, LiveOptions
     from qtm_live.pipeline import Pipeline, load_pipeline_config
     from qtm_live.stages.base import StageContext
@@ -47,7 +47,8 @@ async def measure(seconds: float, config: str | None) -> dict:
         await asyncio.sleep(0.05)
     ctx = StageContext(rate=take.raw.rate)
     pipeline = Pipeline.from_config(load_pipeline_config(config), ctx)
-    app = LiveApp(LiveOptions(qtm_port=int(portfile.read_text()), ws_port=0, console=False), pipeline, ctx)
+    options = LiveOptions(qtm_port=int(portfile.read_text()), ws_port=0, console=False, max_lag_ms=max_lag_ms)
+    app = LiveApp(options, pipeline, ctx)
     await app.start()
     client = subprocess.Popen(  # noqa: ASYNC220
         [sys.executable, PEERS, "client", app.stream_server.ws_url, str(got_file)]
@@ -88,12 +89,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--quick", action="store_true", help="6 s take")
     ap.add_argument("--config")
+    ap.add_argument("--max-lag-ms", type=float, default=50.0, help="shed frames older than this (0: never)")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     from qtm_live.machine import measure as reference_loops
 
     ref = reference_loops()  # before the run: the run's own three processes load the machine
-    res = asyncio.run(measure(6.0 if a.quick else a.seconds, a.config))
+    res = asyncio.run(measure(6.0 if a.quick else a.seconds, a.config, a.max_lag_ms or None))
     res["reference"] = ref.as_dict()
     print(ref.line())
     print(
