@@ -24,6 +24,14 @@ def take(tmp_path):
     return path
 
 
+@pytest.fixture
+def quick(tmp_path_factory):
+    """`--config` of a pass-through pipeline, for tests about files rather than labels."""
+    path = tmp_path_factory.mktemp("config") / "passthrough.yaml"
+    path.write_text("stages:\n  - stage: passthrough\n")
+    return ["--config", str(path)]
+
+
 def _label(capsys, *argv) -> tuple[int, str]:
     code = main(["label", *map(str, argv)])
     err = capsys.readouterr().err
@@ -126,7 +134,7 @@ def test_unwritable_output_is_refused_before_the_run_and_leaves_no_csv(capsys, t
     assert not csv.exists()
 
 
-def test_a_failed_run_leaves_existing_outputs_untouched(capsys, take, monkeypatch):
+def test_a_failed_run_leaves_existing_outputs_untouched(capsys, quick, take, monkeypatch):
     csv, out = take.with_name("out.csv"), take.with_name("out.c3d")
     csv.write_text("old csv")
     out.write_bytes(b"old c3d")
@@ -135,16 +143,16 @@ def test_a_failed_run_leaves_existing_outputs_untouched(capsys, take, monkeypatc
         raise C3DError(f"{path}: disk full")
 
     monkeypatch.setattr(label_cmd, "write_labelled_c3d", broken)
-    code, err = _label(capsys, take, "--assignments", csv, "-o", out)
+    code, err = _label(capsys, take, "--assignments", csv, "-o", out, *quick)
     assert code == 2 and "out.c3d: disk full" in err and ".tmp" not in err, err
     assert csv.read_text() == "old csv" and out.read_bytes() == b"old c3d"
     assert sorted(p.name for p in take.parent.iterdir()) == ["out.c3d", "out.csv", "take.c3d"]
 
 
-def test_a_good_run_replaces_outputs_whole_with_the_usual_mode(capsys, take):
+def test_a_good_run_replaces_outputs_whole_with_the_usual_mode(capsys, quick, take):
     csv, out = take.with_name("out.csv"), take.with_name("out.c3d")
     csv.write_text("old csv")
-    code, err = _label(capsys, take, "--assignments", csv, "-o", out)
+    code, err = _label(capsys, take, "--assignments", csv, "-o", out, *quick)
     assert code == 0, err
     assert csv.read_text().startswith("frame,point,label,confidence\n")
     assert read_c3d(out).n_frames == 40
@@ -203,10 +211,10 @@ def test_a_take_at_1e7_hz_is_one_line(capsys, tmp_path):
     assert not (tmp_path / "out.csv").exists()
 
 
-def test_a_take_outside_50_to_250_hz_is_labelled_with_a_warning(capsys, take, tmp_path):
+def test_a_take_outside_50_to_250_hz_is_labelled_with_a_warning(capsys, quick, take, tmp_path):
     rec = read_c3d(take)
     rec.rate = 1000.0
     write_c3d(take, rec)
-    code, err = _label(capsys, take, "--assignments", tmp_path / "out.csv")
+    code, err = _label(capsys, take, "--assignments", tmp_path / "out.csv", *quick)
     assert code == 0
     assert "warning: " in err and "1000 Hz: labelling accuracy is stated for 50-250 Hz only" in err
