@@ -215,7 +215,10 @@ def test_real_take_without_calibration_is_not_taken_for_a_pelvis(shared_c3d):
     sc = scenarios.from_labelled(rec, MS, seed=1)
     outs = run(PelvisStage(context=StageContext(markerset=MS, rate=rec.rate)), sc.frames)
     s = scoring.score(outs, sc.point_truth, sc.pelvis_true, ROLES, reference_for(MS), sc.rate)
-    assert s.frames_false == 0
+    # Uncalibrated, after searching in vain for 0.5 s the body-template gate widens to admit
+    # unusual bodies (pelvis stage `patience_s`): a wrong triangle may then pass for a few
+    # frames before the body check drops it. With this subject's own set (pig21) it is found.
+    assert s.frames_false <= 0.02 * s.frames
 
 
 def reference_for(ms):

@@ -118,8 +118,16 @@ def find_triangles(
     A, B, C = a[pi[keep]], b[pi[keep]], kk[keep]
     if len(A) == 0:
         return []
-    if len(A) > 4 * max_triangles:  # a rigid cluster of noise: bound the work
-        A, B, C = A[: 4 * max_triangles], B[: 4 * max_triangles], C[: 4 * max_triangles]
+    if len(A) > 4 * max_triangles:
+        # A rigid cluster (noise, or a still body with wide tolerances): bound the work, keeping
+        # the triangles whose shape (sorted sides over the perimeter: scale-free) is nearest
+        # the reference's, not the first ones found.
+        tri_sides = np.sort(np.stack([d_now[A, B], d_now[A, C], d_now[B, C]], axis=1), axis=1)
+        shape = tri_sides / tri_sides.sum(axis=1, keepdims=True)
+        ref_sides = np.sort([ref.d_spine_left, ref.d_spine_right, ref.d_waists])
+        off = np.abs(shape - ref_sides / ref_sides.sum()).sum(axis=1)
+        keep_first = np.argsort(off, kind="stable")[: 4 * max_triangles]
+        A, B, C = A[keep_first], B[keep_first], C[keep_first]
     pa, pb, pc = hist[:, A], hist[:, B], hist[:, C]  # (F, T, 3)
     both = np.isfinite(pa[..., 0]) & np.isfinite(pb[..., 0]) & np.isfinite(pc[..., 0])
     n_common = both.sum(axis=0)
@@ -169,62 +177,75 @@ def find_triangles(
         spine = np.argmax(ang_mean, axis=1)
     else:
         spine = np.argmin(fit, axis=1)
-    t = np.arange(len(A))
-    w1, w2 = others[spine, 0], others[spine, 1]
-    th_sp, th_w1, th_w2 = ang_mean[t, spine], ang_mean[t, w1], ang_mean[t, w2]
-    d1, d2, dw = sides[t, spine, 0], sides[t, spine, 1], sides[t, spine, 2]
-    k = size[t, spine]
-    sw_k, ww_k = sw * k, ww * k
-    good = np.all(ang_sd < tol.sd_angle_deg, axis=1)
-    # Isosceles (thesis): a subject's own asymmetry (waists on the ASIS: up to ~6 degrees
-    # between the waist angles) fails it on some frames; a tight match of that subject's
-    # triangle (below) is tested per waist instead.
-    iso = (np.abs(d1 - d2) < tol.side_mm) & (np.abs(th_w1 - th_w2) < tol.waist_angle_deg)
-    if ref.spine_dominant:
-        good &= th_sp > th_w1 + th_w2
-    # Table 4-2: comparison with the marker set (or calibration) values.
-    good &= np.abs(th_sp - m_sp) < tol.spine_angle_deg
-    good &= (np.abs(th_w1 - m_w) < tol.waist_angle_deg) & (
-        np.abs(th_w2 - m_w) < tol.waist_angle_deg
-    )
-    good &= (
-        (np.abs(d1 - sw_k) < tol.side_mm)
-        & (np.abs(d2 - sw_k) < tol.side_mm)
-        & (np.abs(dw - ww_k) < tol.side_mm)
-    )
-    is_fast = n_common < min_common
-    tight = np.zeros(len(A), bool)
-    if fast is not None:
-        # Short history: only a tight match of the subject's own triangle (per waist: the
-        # shorter spine-waist side against the shorter calibrated one, and so on).
-        lo_ref, hi_ref = sorted((ref.d_spine_left, ref.d_spine_right))
-        w_lo_ref, w_hi_ref = sorted((ref.angles[1], ref.angles[2]))
-        tight = (
-            (np.abs(np.minimum(d1, d2) - lo_ref * k) < fast.side_mm)
-            & (np.abs(np.maximum(d1, d2) - hi_ref * k) < fast.side_mm)
-            & (np.abs(dw - ww_k) < fast.side_mm)
-            & (np.abs(th_sp - m_sp) < fast.angle_deg)
-            & (np.abs(np.minimum(th_w1, th_w2) - w_lo_ref) < fast.angle_deg)
-            & (np.abs(np.maximum(th_w1, th_w2) - w_hi_ref) < fast.angle_deg)
+    def _passing(spine: np.ndarray) -> list[Triangle]:
+        """The triangles that pass with `spine` (T,) as the spine vertex of each."""
+        t = np.arange(len(A))
+        w1, w2 = others[spine, 0], others[spine, 1]
+        th_sp, th_w1, th_w2 = ang_mean[t, spine], ang_mean[t, w1], ang_mean[t, w2]
+        d1, d2, dw = sides[t, spine, 0], sides[t, spine, 1], sides[t, spine, 2]
+        k = size[t, spine]
+        sw_k, ww_k = sw * k, ww * k
+        good = np.all(ang_sd < tol.sd_angle_deg, axis=1)
+        # Isosceles (thesis): a subject's own asymmetry (waists on the ASIS: up to ~6 degrees
+        # between the waist angles) fails it on some frames; a tight match of that subject's
+        # triangle (below) is tested per waist instead.
+        iso = (np.abs(d1 - d2) < tol.side_mm) & (np.abs(th_w1 - th_w2) < tol.waist_angle_deg)
+        if ref.spine_dominant:
+            good &= th_sp > th_w1 + th_w2
+        # Table 4-2: comparison with the marker set (or calibration) values.
+        good &= np.abs(th_sp - m_sp) < tol.spine_angle_deg
+        good &= (np.abs(th_w1 - m_w) < tol.waist_angle_deg) & (
+            np.abs(th_w2 - m_w) < tol.waist_angle_deg
         )
-    # Full history: the thesis tests. Short history: only a tight match (which replaces the
-    # isosceles test at any history length, being the stricter test of the subject's shape).
-    good &= np.where(is_fast, tight, iso | tight)
-    cost = (
-        (np.abs(d1 - sw_k) + np.abs(d2 - sw_k) + np.abs(dw - ww_k)) / tol.side_mm
-        + np.abs(th_sp - m_sp) / tol.spine_angle_deg
-        + (np.abs(th_w1 - m_w) + np.abs(th_w2 - m_w)) / tol.waist_angle_deg
-    )
-    out = []
-    for k in np.flatnonzero(good)[np.argsort(cost[good])][:max_triangles]:
-        v = verts[k]
-        out.append(
-            Triangle(
-                slots=(int(slots[v[spine[k]]]), int(slots[v[w1[k]]]), int(slots[v[w2[k]]])),
-                cost=float(cost[k]),
-                common_rows=np.flatnonzero(both[:, k]),
-                size=float(size[k, spine[k]]),
-                fast=bool(is_fast[k]),
+        good &= (
+            (np.abs(d1 - sw_k) < tol.side_mm)
+            & (np.abs(d2 - sw_k) < tol.side_mm)
+            & (np.abs(dw - ww_k) < tol.side_mm)
+        )
+        is_fast = n_common < min_common
+        tight = np.zeros(len(A), bool)
+        if fast is not None:
+            # Short history: only a tight match of the subject's own triangle (per waist: the
+            # shorter spine-waist side against the shorter calibrated one, and so on).
+            lo_ref, hi_ref = sorted((ref.d_spine_left, ref.d_spine_right))
+            w_lo_ref, w_hi_ref = sorted((ref.angles[1], ref.angles[2]))
+            tight = (
+                (np.abs(np.minimum(d1, d2) - lo_ref * k) < fast.side_mm)
+                & (np.abs(np.maximum(d1, d2) - hi_ref * k) < fast.side_mm)
+                & (np.abs(dw - ww_k) < fast.side_mm)
+                & (np.abs(th_sp - m_sp) < fast.angle_deg)
+                & (np.abs(np.minimum(th_w1, th_w2) - w_lo_ref) < fast.angle_deg)
+                & (np.abs(np.maximum(th_w1, th_w2) - w_hi_ref) < fast.angle_deg)
             )
+        # Full history: the thesis tests. Short history: only a tight match (which replaces the
+        # isosceles test at any history length, being the stricter test of the subject's shape).
+        good &= np.where(is_fast, tight, iso | tight)
+        cost = (
+            (np.abs(d1 - sw_k) + np.abs(d2 - sw_k) + np.abs(dw - ww_k)) / tol.side_mm
+            + np.abs(th_sp - m_sp) / tol.spine_angle_deg
+            + (np.abs(th_w1 - m_w) + np.abs(th_w2 - m_w)) / tol.waist_angle_deg
         )
-    return out
+        out = []
+        for k in np.flatnonzero(good)[np.argsort(cost[good])][:max_triangles]:
+            v = verts[k]
+            out.append(
+                Triangle(
+                    slots=(int(slots[v[spine[k]]]), int(slots[v[w1[k]]]), int(slots[v[w2[k]]])),
+                    cost=float(cost[k]),
+                    common_rows=np.flatnonzero(both[:, k]),
+                    size=float(size[k, spine[k]]),
+                    fast=bool(is_fast[k]),
+                )
+            )
+        return out
+
+    choices = [spine]
+    if not ref.spine_dominant:
+        # A near-equilateral pelvis (waists at the ASIS, a wide subject) leaves the spine vertex
+        # to the body template: every vertex choice that passes the tests is a candidate.
+        choices += [(spine + 1) % 3, (spine + 2) % 3]
+    out: list[Triangle] = []
+    for spine in choices:
+        out += _passing(spine)
+    out.sort(key=lambda tri: tri.cost)
+    return out[:max_triangles]

@@ -62,6 +62,14 @@ class TrackerConfig:
     probation_frames: int = 3
     template_cap_mm: float = 120.0
     template_gate_mm: float = 80.0
+    # Completing a tracked pelvis (a marker returning) asks this of the body fit (None: the
+    # template gate): an uncalibrated subject widens the gate for new identities, not here.
+    completion_gate_mm: float | None = None
+    # Searching this long with no identity (frames; 0: never) widens the template gate of a
+    # new identity by patient_gate_extra_mm: an unusual body is found late rather than never,
+    # while a usual one is not mistaken for a wrong triangle that happens to pass a wide gate.
+    patience_frames: int = 0
+    patient_gate_extra_mm: float = 0.0
     template_strong_mm: float = 40.0
     template_scale_mm: float = 20.0
     translation_scale_mm: float = 30.0
@@ -161,6 +169,7 @@ class PelvisTracker:
         self.motion = PelvisMotion(self.window, self.ref.scale, self.cfg)
         self.t = -1
         self.challenges = 0
+        self.identity_lost_t = 0  # the frame since which there has been no identity
         self._fit_axes: np.ndarray | None = None  # body axes of the last body fit's hypotheses
         # Per-frame constants, made once (the same expressions the checks used inline).
         self._dt_s = 1.0 / self.cfg.rate
@@ -233,6 +242,8 @@ class PelvisTracker:
         every = self.cfg.challenge_every
         if measured >= 1 and self.has_identity and every and self.t % every == 0:
             points = self._challenge(slots, pos64, keys, points, labels, label_index)
+        if self.has_identity:
+            self.identity_lost_t = self.t
         if self.est is not None:
             e = self.est  # est.mean(axis=0): numpy sums the three rows in order
             self.centres.append((e[0] + e[1] + e[2]) / 3.0)
@@ -367,7 +378,7 @@ class PelvisTracker:
         return int(self._keys_now[p])
 
     def _body_fit(
-        self, pos: np.ndarray, idx: list[int], size: float
+        self, pos: np.ndarray, idx: list[int], size: float, gate_mm: float | None = None
     ) -> tuple[bool, float, float, float]:
         """Whether (spine, waist 1, waist 2) at these frame indices fits a body: the template gate
         and the STOM decoy test. Returns (ok, side evidence mm, template score, decoy margin);
@@ -377,8 +388,9 @@ class PelvisTracker:
         delta, score, decoy, self._fit_axes = side.body_fit(
             pos, s_, w1, w2, self.ref, cap, size, exclude=idx
         )
+        gate = self.cfg.template_gate_mm if gate_mm is None else gate_mm
         ok = (
-            score <= self.cfg.template_gate_mm * self.ref.scale * size
+            score <= gate * self.ref.scale * size
             and decoy <= self.cfg.decoy_margin_mm * self.ref.scale
         )
         return ok, delta, score, decoy
@@ -408,12 +420,13 @@ class PelvisTracker:
         size: float,
         axis_ok: _AxisVerdict | bool,
         fast: bool = False,
+        gate_mm: float | None = None,
     ) -> tuple[bool, float, float]:
         """The body test of a candidate: the template gate and decoy test, and the majority-axis
         verdict, which a body template fitting closely overrides (the thesis's axis rules assume
         its actions: arms overhead in a glide shift the centroid past 14.5 cm). A fast candidate
         (short history) must also fit the body template closely: its rigidity is barely tested."""
-        ok, delta, score, _ = self._body_fit(pos, idx, size)
+        ok, delta, score, _ = self._body_fit(pos, idx, size, gate_mm)
         if ok and not bool(axis_ok):
             ok = score <= self.cfg.template_strong_mm * self.ref.scale * size
         if ok and fast:  # the majority axis must agree too: no template override
@@ -434,7 +447,8 @@ class PelvisTracker:
                     if all(points[i] < 0 or points[i] == cand[i] for i in range(3)):
                         if any(self._is_banned(int(keys[c])) for c in cand):
                             continue
-                        if not self._fits(pos, cand, self.size, axis_ok, tri.fast)[0]:
+                        gate = self.cfg.completion_gate_mm
+                        if not self._fits(pos, cand, self.size, axis_ok, tri.fast, gate)[0]:
                             continue
                         for i in range(3):
                             if points[i] < 0:
@@ -452,9 +466,13 @@ class PelvisTracker:
             return points
         # Nothing tracked: start an identity from the best candidate that fits a body.
         best = None
+        gate = None
+        waited = self.t - self.identity_lost_t
+        if self.cfg.patience_frames and waited > self.cfg.patience_frames:
+            gate = self.cfg.template_gate_mm + self.cfg.patient_gate_extra_mm
         for tri, axis_ok in tris[:8]:
             idx = [slot_to_idx[s] for s in tri.slots]
-            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast)
+            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast, gate)
             if not ok:
                 continue  # no body around it, or the apex is more likely STOM than SPINE
             total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale * tri.size)
@@ -483,8 +501,8 @@ class PelvisTracker:
         best = None
         for tri, axis_ok in self._candidates(slots)[:8]:
             idx = [slot_to_idx[s] for s in tri.slots]
-            if set(idx) == set(points):
-                continue
+            if len(set(idx) & {p for p in points if p >= 0}) >= 2:
+                continue  # the same triangle, or a completion of it: not a rival
             ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast)
             better = (
                 score < self.cfg.challenge_ratio * score_now

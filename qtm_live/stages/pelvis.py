@@ -61,7 +61,11 @@ class PelvisParams(StageParams):
     # (qtm_live.pelvis.variation); `subject_size_range` overrides the size range it gives.
     from_variation: bool = True
     subject_size_range: tuple[float, float] | None = None
-    template_from_variation: bool = True
+    # Share of the variation model's body-template spread added to the template gate of a new
+    # identity after searching `patience_s` in vain (added at once, all of it let the chest
+    # triangle of an ASIS subject and the spine-hips triangle of a narrow one pass as pelvis).
+    template_spread_share: float = Field(0.25, ge=0, le=1)
+    patience_s: float = Field(0.5, ge=0)
     # Uncalibrated: how often a tracked pelvis that fits the body poorly is challenged by the
     # other candidates (qtm_live.pelvis.tracker, `challenge_every`); 0 switches it off.
     challenge_s: float = Field(0.1, ge=0)
@@ -134,13 +138,13 @@ class PelvisStage(Stage):
         calibrated = self.context.calibration is not None
         size_range = (0.85, 1.15)  # a 1.5 m to a 2.0 m swimmer: the thesis's subjects
         template_gate, template_cap = p.template_gate_mm, p.template_cap_mm
+        patient_extra = 0.0
         if not calibrated and p.from_variation:
             spread = spread_for(self.context.markerset)
             self.tol = spread.widen(self.tol)
             size_range = spread.size_range
-            if p.template_from_variation:
-                template_gate += spread.template_mm
-                # the cap weighs template against triangle: kept, so the body decides
+            # The cap weighs template against triangle: kept, so the body decides.
+            patient_extra = p.template_spread_share * spread.template_mm
         if p.subject_size_range is not None:
             size_range = tuple(p.subject_size_range)
         window = max(3, round(p.window_s * rate))
@@ -170,6 +174,9 @@ class PelvisStage(Stage):
             reacquire_mm=p.reacquire_mm,
             template_cap_mm=template_cap,
             template_gate_mm=template_gate,
+            completion_gate_mm=p.template_gate_mm,
+            patience_frames=round(p.patience_s * rate) if patient_extra else 0,
+            patient_gate_extra_mm=patient_extra,
             template_strong_mm=p.template_strong_mm,
             template_scale_mm=p.template_scale_mm,
             translation_scale_mm=p.translation_scale_mm,
