@@ -17,9 +17,14 @@ stages:
     params: {mode: body}
   # labelling
   - stage: label_lstm
+  # the published labels: the LSTM's, with the geometry labeller's votes of frame t - 1
+  # (qtm_live/fusion/rule.py says when the geometry's label wins)
+  - stage: fuse
+    evidence_from: label_geometry
   # output only: bridge short gaps of labelled markers (status predicted, never measured)
   - stage: gapfill
-  # the geometry labeller cross-checks the LSTM's labels (disagreement rate in the stats);
-  # it changes nothing that is published, so it runs after publishing, off the latency path
+  # the geometry labeller of thesis chapter 4 (~3.4 ms a frame): after publishing, off the
+  # latency path; its per-track votes feed `fuse` a frame later, its labels the disagreement
+  # rate in the stats
   - stage: label_geometry
     after_publish: true

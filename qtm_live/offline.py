@@ -2,9 +2,11 @@
 
 Used by `qtm-live label` (relabelling archives, scoring labellers against truth) and by the
 benchmarks. Frames are fed one by one exactly as the live runtime feeds them, every stage in
-order on this thread, none skipped. The after-publish stages (the geometry cross-check) change
-no label, so they run only when asked (`monitors=True`): right after each frame's `step`, in
-order, never on the live runtime's worker thread and never dropped.
+order on this thread, none skipped. The after-publish stages (the geometry cross-check) run
+when asked (`monitors=True`), and always when a published stage takes their evidence
+(`Pipeline.monitors_feed_labels`: the geometry's votes feed the `fuse` stage one frame later):
+right after each frame's `step`, in order, never on the live runtime's worker thread and never
+dropped, so the fuse stage reads exactly the votes of frame t - lag_frames at frame t.
 """
 
 from __future__ import annotations
@@ -51,8 +53,10 @@ def label_recording(
     monitors: bool = False,
 ) -> Assignments:
     """Feed every frame of `rec` through `pipeline`; collect a row for every input point.
-    With `monitors`, the after-publish stages run on each output too and `extra` gets their
-    mean disagreement rate (`disagreement_rate`, None when they report none)."""
+    With `monitors` (or when they feed the published labels), the after-publish stages run on
+    each output too and `extra` gets their mean disagreement rate (`disagreement_rate`, None
+    when they report none)."""
+    monitors = monitors or pipeline.monitors_feed_labels
     pipeline.reset()
     rows_f, rows_p, rows_l, rows_c = [], [], [], []
     n_m = markerset.n_markers

@@ -75,6 +75,11 @@ class Stage(ABC):
             self.reset()
         self._stream_last = number
 
+    def connect(self, source: Stage) -> None:
+        """Take evidence from another stage (`evidence_from` in the pipeline config); a stage
+        that takes none says so."""
+        raise ConfigError(f"stage {self.name} takes no evidence from another stage ({source.name})")
+
     def on_rate_change(self, rate: float) -> None:
         """The source's frame rate changed (new take): default is to start over."""
         self.context.rate = rate

@@ -12,6 +12,10 @@ from the pelvis the pelvis stage found (`meta["pelvis"]["points"]`, and its carr
 by decaying votes per identity (stitched track id, else trajectory id), so one odd frame does
 not flip a label. Identities unseen for `forget_s` are dropped (bounded memory). The reference is
 the context's calibration trial, else the synthetic swimmer's range of motion (or the T-pose).
+
+After each frame the votes of the frame's identities are published on `self.votes`, a
+`qtm_live.fusion.votes.GeometryVotes` that `Pipeline.from_config` hands to the stage whose
+config entry says `evidence_from: label_geometry` (the `fuse` stage, before publishing).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import numpy as np
 from pydantic import Field
 
 from qtm_live.frame import Frame
+from qtm_live.fusion.votes import GeometryVotes, VoteSnapshot, identity_keys
 from qtm_live.geometry.live import FrameChain, missing_roles
 from qtm_live.geometry.reference import Reference
 from qtm_live.stages.base import Stage, StageParams, register_stage
@@ -44,7 +49,13 @@ class GeometryLabelStage(Stage):
     Params = GeometryLabelParams
     delay_frames = 0
 
+    def __init__(self, params=None, *, context=None):
+        # the channel outlives reset() (its reader holds it), reset only empties it
+        self.votes = GeometryVotes()
+        super().__init__(params, context=context)
+
     def reset(self) -> None:
+        self.votes.clear()
         p: GeometryLabelParams = self.params  # type: ignore[assignment]
         ms = self.context.markerset
         self.n_markers = ms.n_markers
@@ -53,8 +64,11 @@ class GeometryLabelStage(Stage):
         if self.missing:
             # A marker set without the swimmer roles the chain reasons about: no cross-check.
             if not getattr(self, "_told", False):
-                log.warning("label_geometry: marker set %s lacks %s: the geometry cross-check is off",
-                            ms.name, ", ".join(self.missing))
+                log.warning(
+                    "label_geometry: marker set %s lacks %s: the geometry cross-check is off",
+                    ms.name,
+                    ", ".join(self.missing),
+                )
                 self._told = True
             return
         if self.context.calibration is not None:
@@ -63,7 +77,9 @@ class GeometryLabelStage(Stage):
         elif p.reference == "synthetic":
             from qtm_live.geometry.calibration import synthetic_calibration
 
-            self.ref = Reference.from_calibration(ms, synthetic_calibration(ms, ms.reference_height_mm, rate), "synthetic swimmer")
+            self.ref = Reference.from_calibration(
+                ms, synthetic_calibration(ms, ms.reference_height_mm, rate), "synthetic swimmer"
+            )
             self._sized = False
         else:
             self.ref = Reference.from_markerset(ms)
@@ -79,7 +95,9 @@ class GeometryLabelStage(Stage):
     def _size_subject(self, pos: np.ndarray, pts: list[int]) -> None:
         """Scale the reference once, from the first pelvis frames (the trial is one stature)."""
         a, b, c = (pos[i] for i in pts)
-        self._perimeters.append(float(np.linalg.norm(a - b) + np.linalg.norm(a - c) + np.linalg.norm(b - c)))
+        self._perimeters.append(
+            float(np.linalg.norm(a - b) + np.linalg.norm(a - c) + np.linalg.norm(b - c))
+        )
         if len(self._perimeters) >= self.params.scale_frames:  # type: ignore[attr-defined]
             k = float(np.clip(np.median(self._perimeters) / self.ref.pelvis_size(), 0.6, 1.4))
             self.ref.scale = k
@@ -102,10 +120,11 @@ class GeometryLabelStage(Stage):
         carried = pel.get("positions")
         carried = None if carried is None else np.asarray(carried, dtype=np.float64).reshape(3, 3)
         now = self.chain.label(frame.positions.astype(np.float64), usable, pts, carried)
-        keys = np.where(frame.track_ids >= 0, 2 * frame.track_ids, 2 * frame.ids + 1)
+        keys = identity_keys(frame.track_ids, frame.ids)
         out = np.full(frame.n, -1, dtype=np.int16)
         strength = np.zeros(frame.n)
-        for i in np.flatnonzero(usable):
+        seen = np.flatnonzero(usable)
+        for i in seen:
             k = int(keys[i])
             v = self._votes.get(k)
             if v is None:
@@ -127,6 +146,15 @@ class GeometryLabelStage(Stage):
             if idx.size > 1:
                 keep = idx[int(np.argmax(strength[idx]))]
                 out[idx[idx != keep]] = -1
+        self.votes.publish(
+            VoteSnapshot.build(
+                frame.number,
+                keys[seen],
+                [self._votes[int(k)] for k in keys[seen]]
+                if len(seen)
+                else np.zeros((0, self.n_markers)),
+            )
+        )
         if self._t % 64 == 0:
             stale = [k for k, t in self._seen.items() if self._t - t > self._forget]
             for k in stale:
@@ -136,7 +164,13 @@ class GeometryLabelStage(Stage):
         n_usable = int(np.count_nonzero(usable))
         count = int(np.count_nonzero(differ))
         out.flags.writeable = False
-        return frame.evolve(meta_update={
-            "geometry_labels": out,
-            "disagreement": {"count": count, "fraction": (count / n_usable) if n_usable else 0.0, "usable": n_usable},
-        })
+        return frame.evolve(
+            meta_update={
+                "geometry_labels": out,
+                "disagreement": {
+                    "count": count,
+                    "fraction": (count / n_usable) if n_usable else 0.0,
+                    "usable": n_usable,
+                },
+            }
+        )

@@ -1,0 +1,247 @@
+"""The `fuse` stage and its wiring: generic stage checks, the votes channel wired by
+Pipeline.from_config (and config mistakes in one line), the lag, offline equal to live, and a
+take on which the published labels beat the LSTM alone (an LSTM trained for another marker
+placement, the geometry labeller right)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import qtm_live
+from qtm_live.c3dio import recording_frames
+from qtm_live.errors import ConfigError
+from qtm_live.frame import Frame
+from qtm_live.fusion.votes import GeometryVotes, VoteSnapshot, identity_keys
+from qtm_live.markerset import load_markerset
+from qtm_live.metrics import score
+from qtm_live.pipeline import Pipeline, PipelineConfig, StageEntry, load_pipeline_config
+from qtm_live.stages.base import StageContext, build_stage
+from qtm_live.testing.stage_checks import check_stage
+
+MS = load_markerset()
+PIG21_CKPT = str(Path(qtm_live.__file__).parent / "models" / "pig21.pt")
+
+
+@pytest.fixture(scope="module")
+def take():
+    from qtm_live.synth import generate_take
+
+    return generate_take(["front_crawl", "turn"], [3.0, 1.5], seed=21)
+
+
+def lstm_like_frames(tk, wrong_every: int = 5) -> list[Frame]:
+    """Frames as label_lstm leaves them, from truth: every `wrong_every`-th marker point
+    mislabelled (the next label) at confidence 0.4, the others right at 0.95."""
+    out = []
+    pl = tk.truth.point_label
+    for f in recording_frames(tk.raw):
+        truth = pl[f.ids].astype(np.int64)
+        lab = truth.copy()
+        conf = np.where(truth >= 0, 0.95, 0.0).astype(np.float32)
+        bad = (truth >= 0) & (f.ids % wrong_every == 0)
+        lab[bad] = (truth[bad] + 1) % MS.n_markers
+        conf[bad] = 0.4
+        out.append(f.evolve(labels=lab.astype(np.int16), confidences=conf))
+    return out
+
+
+def truth_votes(tk, frames: list[Frame], votes: float = 20.0) -> GeometryVotes:
+    """A channel holding, for every frame, unanimous votes for each track's true label."""
+    ch = GeometryVotes(history=len(frames) + 1)
+    pl = tk.truth.point_label
+    for f in frames:
+        truth = pl[f.ids]
+        keys = identity_keys(f.track_ids, f.ids)[truth >= 0]
+        v = np.zeros((len(keys), MS.n_markers), np.float32)
+        v[np.arange(len(keys)), truth[truth >= 0]] = votes
+        ch.publish(VoteSnapshot.build(f.number, keys, v))
+    return ch
+
+
+def fuse_stage(channel: GeometryVotes | None, **params):
+    stage = build_stage("fuse", params, StageContext(markerset=MS))
+    if channel is not None:
+        stage.votes = channel
+    return stage
+
+
+def test_generic_stage_checks(take):
+    frames = lstm_like_frames(take)[:200]
+    channel = truth_votes(take, frames)
+    rng = np.random.default_rng(0)
+
+    def stream(n):  # new identities all the time: published labels must be forgotten
+        ch = GeometryVotes()
+        st = fuse_stage(ch)
+        for i in range(n):
+            ids = np.arange(12) + i * 12
+            lab = rng.integers(-1, MS.n_markers, 12).astype(np.int16)
+            ch.publish(VoteSnapshot.build(i, 2 * ids + 1, rng.random((12, MS.n_markers)) * 10))
+            yield Frame(
+                number=i,
+                timestamp_us=i * 10_000,
+                positions=rng.normal(0, 500, (12, 3)),
+                ids=ids,
+                labels=lab,
+                confidences=np.full(12, 0.5, np.float32),
+            )
+        del st
+
+    check_stage(lambda: fuse_stage(channel), frames, stream)
+
+
+def test_the_geometry_corrects_unsure_lstm_labels_one_frame_late(take):
+    frames = lstm_like_frames(take)[:300]
+    stage = fuse_stage(truth_votes(take, frames))
+    pl = take.truth.point_label
+    before: set[int] = set()
+    for k, f in enumerate(frames):
+        out = stage.step(f)
+        truth = pl[f.ids]
+        np.testing.assert_array_equal(out.meta["lstm_labels"], f.labels)
+        if k == 0:  # no votes of an earlier frame yet: the LSTM's labels as they are
+            np.testing.assert_array_equal(out.labels, f.labels)
+            assert out.meta["fusion"]["lag_frames"] is None
+        else:
+            assert out.meta["fusion"]["lag_frames"] == 1
+            # every marker whose trajectory was there a frame ago has its true label
+            known = (truth >= 0) & np.isin(f.ids, list(before))
+            np.testing.assert_array_equal(out.labels[known], truth[known])
+            assert known.sum() >= 0.9 * (truth >= 0).sum()
+        before = set(f.ids.tolist())
+
+
+def test_lag_frames_and_older_votes_when_the_geometry_falls_behind(take):
+    frames = lstm_like_frames(take)[:40]
+    ch = truth_votes(take, frames[:10])  # the geometry has done frames 1-10 only
+    stage = fuse_stage(ch, lag_frames=3)
+    lags = [stage.step(f).meta["fusion"]["lag_frames"] for f in frames[:20]]
+    numbers = [f.number for f in frames[:20]]
+    assert lags[:3] == [None] * 3  # frames 1-3: nothing 3 frames old
+    assert lags[3:10] == [3] * 7
+    # then frame 10's votes, the newest there are, however old
+    assert lags[10:] == [max(3, n - frames[9].number) for n in numbers[10:]]
+
+
+def test_votes_of_an_earlier_stream_are_not_used(take):
+    frames = lstm_like_frames(take)[:20]
+    ch = GeometryVotes()
+    stage = fuse_stage(ch)
+    for f in frames[:5]:
+        stage.step(f)
+    stage.reset()  # a new stream whose numbers go on; the worker publishes an old frame late
+    ch.publish(VoteSnapshot.build(frames[5].number, [0], np.ones((1, MS.n_markers))))
+    out = stage.step(frames[6])
+    assert out.meta["fusion"]["lag_frames"] is None
+
+
+def test_unwired_fuse_stage_passes_frames_through(take):
+    f = lstm_like_frames(take)[5]
+    assert fuse_stage(None).step(f) is f
+
+
+def _config(*entries: StageEntry) -> PipelineConfig:
+    return PipelineConfig(stages=list(entries))
+
+
+def test_default_pipeline_wires_the_geometry_votes_to_fuse():
+    pipe = Pipeline.from_config(load_pipeline_config(), StageContext(rate=100.0))
+    fuse = next(s for s in pipe.stages if s.name == "fuse")
+    geo = next(s for s in pipe.monitors if s.name == "label_geometry")
+    assert fuse.votes is geo.votes
+    assert pipe.monitors_feed_labels
+    names = [s.name for s in pipe.stages]
+    assert names.index("label_lstm") + 1 == names.index("fuse")
+
+
+@pytest.mark.parametrize(
+    "entries, message",
+    [
+        (
+            [StageEntry(stage="fuse", evidence_from="label_geometry")],
+            "stages.0: evidence_from 'label_geometry': no enabled stage of that name",
+        ),
+        (
+            [
+                StageEntry(stage="passthrough", evidence_from="label_geometry"),
+                StageEntry(stage="label_geometry", after_publish=True),
+            ],
+            "stage passthrough takes no evidence from another stage",
+        ),
+        (
+            [
+                StageEntry(stage="fuse", evidence_from="passthrough"),
+                StageEntry(stage="passthrough"),
+            ],
+            "fuse: stage 'passthrough' publishes no geometry votes",
+        ),
+        (
+            [
+                StageEntry(stage="fuse", evidence_from="label_geometry"),
+                StageEntry(stage="label_geometry", after_publish=True, enabled=False),
+            ],
+            "stages.0: evidence_from 'label_geometry': no enabled stage of that name",
+        ),
+    ],
+)
+def test_wiring_mistakes_are_one_line(entries, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(")):
+        Pipeline.from_config(_config(*entries), StageContext(rate=100.0))
+
+
+def test_offline_runs_the_geometry_and_equals_the_live_runtime(take):
+    """label_recording runs the after-publish stages when they feed the labels, so `qtm-live
+    label` publishes the same fused labels as the live runtime (inline after-publish)."""
+    from qtm_live.offline import label_recording
+    from qtm_live.runtime import Runtime
+    from tests.test_source import CollectSink
+
+    raw = take.raw.slice_frames(0, 250)
+    ctx = StageContext(rate=raw.rate)
+    pipe = Pipeline.from_config(load_pipeline_config(), ctx)
+    offline = label_recording(raw, pipe, ctx.markerset, keep_positions=False)
+    assert offline.extra["disagreement_rate"] is not None  # the geometry ran
+
+    sink = CollectSink()
+    rt = Runtime(
+        Pipeline.from_config(load_pipeline_config(), StageContext(rate=raw.rate)),
+        [sink],
+        ctx.markerset,
+        after_publish="inline",
+    )
+    from qtm_live.offline import _labels_for_inputs
+
+    live = []
+    for f in recording_frames(raw):
+        out = rt.handle_frame(f)
+        rt.observe(out)
+        live.append(_labels_for_inputs(f, out)[0])
+    np.testing.assert_array_equal(np.concatenate(live), offline.label)
+    changed = sum(f.meta["fusion"]["changed"] for f in sink.frames)
+    assert all(f.meta["fusion"]["lag_frames"] in (None, 1) for f in sink.frames)
+    assert changed >= 0
+
+
+def test_fusion_beats_an_lstm_trained_for_another_marker_placement(take):
+    """The pig21 network (trained on Plug-in Gait landmarks) labels a swimmer21 take: the LSTM
+    alone is poor, the geometry labeller (swimmer21 reference) right; the published labels
+    are better than the LSTM's and at least as good as the better of the two."""
+    from qtm_live.fusion.compare import label_three_ways
+
+    ctx = StageContext(markerset=MS, rate=take.raw.rate, extras={"checkpoint": PIG21_CKPT})
+    got = label_three_ways(take.raw, Pipeline.from_config(load_pipeline_config(), ctx))
+    truth = take.truth.point_label[got.point]
+    s = {
+        k: score(got.frame, got.point, getattr(got, k), truth, label_names=MS.labels)
+        for k in ("lstm", "geometry", "fused")
+    }
+    acc = {k: v.mean_frame_accuracy for k, v in s.items()}
+    f1 = {k: v.f1 for k, v in s.items()}
+    assert acc["fused"] > acc["lstm"] + 0.05, acc
+    # the geometry alone labels the first frame it sees a track in; the fused labels one later
+    assert acc["fused"] >= max(acc["lstm"], acc["geometry"]) - 0.005, acc
+    assert f1["fused"] >= max(f1["lstm"], f1["geometry"]) - 0.005, f1
+    assert s["fused"].label_changes_per_1000 <= max(1.0, 2 * s["geometry"].label_changes_per_1000)
