@@ -169,6 +169,7 @@ class LabelLstm(Stage):
         assert self._ckpt is not None
         self._forget_all()
         self._count = 0
+        self._phase: int | None = None  # the frame count of the first aligned frame
         self._steps = 0
         self.alignment_source = "none"
         self._challenges = 0  # pelvis identities replaced, as last seen in the pelvis meta
@@ -247,9 +248,12 @@ class LabelLstm(Stage):
             keys = np.where(tid >= 0, tid, -(frame.ids[uidx] + 2))
         t, pinned_all = self._align(frame, uidx)
         stride = self._stride()
-        if t is not None and (self._count - 1) % stride == 0:
+        if t is not None and self._phase is None:
+            self._phase = self._count
+        if t is not None and (self._count - self._phase) % stride == 0:
             # step the LSTM on the training-rate grid (every other frame at 200 Hz): the
-            # network's dynamics and the velocity features are those of 100 Hz
+            # network's dynamics and the velocity features are those of 100 Hz; the grid
+            # starts at the first aligned frame, so that frame is labelled at any rate
             self._steps += 1
             pos = apply_transform(t, upos)
             # kinematics in the world frame: relative speed magnitudes do not depend on the
