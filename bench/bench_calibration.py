@@ -119,7 +119,10 @@ def main() -> int:
         accs = []
         for seed in seeds:
             t0 = time.perf_counter()
-            pipe = make_pipeline(ms, raw.rate, ckpt, cal, label_params={"seed": seed})
+            # fine-tuning is a fixed number of steps; its time limit is moved out of the way so
+            # that a loaded machine cannot cut it short: the figures depend on the seed only
+            params = {"seed": seed, "calibration_finetune_s": 900.0}
+            pipe = make_pipeline(ms, raw.rate, ckpt, cal, label_params=params)
             r = run_take(name, raw, truth, pipe, ms, time.perf_counter() - t0)
             s = r["scores"]
             lstm = next(st for st in pipe.stages if st.name == "label_lstm")

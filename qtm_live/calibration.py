@@ -238,7 +238,7 @@ class Calibration:
         if sc.static:
             parts.append(
                 f"static trial (markers move {sc.motion_mm:.1f} mm relative to the pelvis): "
-                "lengths and positions used, the variation taken from the defaults"
+                "its lengths and positions used, their variation taken from the defaults, no fine-tuning"
             )
         return f"calibration {sc.source}: " + "; ".join(parts) if parts else None
 

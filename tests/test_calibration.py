@@ -218,19 +218,25 @@ def test_no_stage_tightens_below_its_defaults_on_a_static_trial(trial):
     assert moving.tracker.cfg.fast_angle_deg < stage.tracker.cfg.fast_angle_deg
 
 
-def test_a_static_trial_is_fine_tuned_on_its_pose_articulated(trial):
+def test_a_static_trial_is_not_fine_tuned_on(trial):
     cal = from_trial(static(trial), MS)
-    recs, what = finetune_trials(cal, 25)
-    assert what == "the static trial's pose, articulated" and len(recs) >= 4
-    pos = recs[0].positions.astype(np.float64)
-    i, j, k = IX["LSHO"], IX["LELBOW"], IX["LHAND"]
-    for a, b in ((i, j), (j, k), (IX["LKNEE"], IX["LANKLE"]), (IX["LWAIST"], IX["RWAIST"])):
-        dist = np.linalg.norm(pos[:, a] - pos[:, b], axis=1)
-        assert dist.std() < 0.01 and dist.mean() == pytest.approx(
-            d(cal, MS.labels[a], MS.labels[b]), abs=0.01
-        )
-    swing = np.linalg.norm(pos[:, k] - pos[:, i] - (pos[0, k] - pos[0, i]), axis=1)
-    assert swing.max() > 100.0  # the hand moves about the shoulder
+    assert finetune_trials(cal, 25) == ([], "a static trial (one pose teaches no motion)")
+    from qtm_live.labeller.calibrate import calibrate
+
+    record = calibrate(tiny_checkpoint(), cal, MS, seconds=60, progress=False).record["calibration"]
+    assert record["geometry_only"] and record["why"].startswith("a static trial")
+    moving = calibrate(
+        tiny_checkpoint(),
+        from_trial(trial.slice_frames(0, 80), MS),
+        MS,
+        seconds=60,
+        copies=4,
+        epochs=1,
+        steps_per_epoch=2,
+        batch=8,
+        progress=False,
+    ).record["calibration"]
+    assert moving["on"] == "the trial" and "geometry_only" not in moving
 
 
 # -- the YAML ------------------------------------------------------------------------------------

@@ -20,7 +20,6 @@ import numpy as np
 
 from qtm_live.c3dio import Recording
 from qtm_live.calibration import Calibration, SubjectCalibration, as_calibration
-from qtm_live.labeller.articulate import articulated_trials
 from qtm_live.labeller.checkpoint import Checkpoint
 from qtm_live.labeller.dataset import (
     PELVIS,
@@ -50,23 +49,19 @@ def subject_statistics(sc: SubjectCalibration, base: Checkpoint, markerset) -> d
     return {"mean": mean.tolist(), "sd": sd.tolist(), "count": int(sc.frames)}
 
 
-def finetune_trials(cal: Calibration, window: int, seed: int = 0) -> tuple[list[Recording], str]:
+def finetune_trials(cal: Calibration, window: int) -> tuple[list[Recording], str]:
     """What to fine-tune on, and a word on it. Rule: a moving trial is used as it is (assumed
-    markers and hidden pelvis corners filled in); a static one cannot show motion, and copies of
-    one pose teach the network to expect that pose, so its mean pose is articulated
-    (labeller.articulate: the subject's own markers, limbs swinging); a saved calibration has
-    no trial, and a trial with fewer than two windows of frames with the whole (possibly
-    assembled) pelvis too little to learn from: no fine-tuning then."""
+    markers and hidden pelvis corners filled in). Nothing else teaches the network more than
+    the geometry does, so there is no fine-tuning from a saved calibration (no trial), from a
+    trial with fewer than two windows of frames with the whole (possibly assembled) pelvis, nor
+    from a static trial: copies of one pose teach the network to expect that pose. (On the real
+    gait take in ../shared with the shipped network, bench/bench_calibration.py: fine-tuned on
+    copies of one held frame 94.5-96.7 % over three seeds, on that pose articulated, its limbs
+    and trunk swung, 96.2-99.4 % over six, the geometry alone 98.7 %, a walking trial 99.4 %.)"""
     if cal.trial is None:
         return [], "a saved calibration (no trial)"
     if cal.static:
-        recs = articulated_trials(cal.subject, seed=seed)
-        return (
-            recs,
-            "the static trial's pose, articulated"
-            if recs
-            else "a static trial (nothing to articulate)",
-        )
+        return [], "a static trial (one pose teaches no motion)"
     pel = cal.trial.select_points(list(PELVIS)).positions
     whole = int(np.isfinite(pel[..., 0]).all(axis=1).sum())
     if whole < 2 * window:
@@ -108,7 +103,7 @@ def calibrate(
     net.load_state_dict(base.net.state_dict())
     record = copy.deepcopy(base.record)
     win = window or max(2, base.cfg.window // 2)
-    recs, what = finetune_trials(calibration, win, seed)
+    recs, what = finetune_trials(calibration, win)
     if seconds > 0 and recs:
         takes = c3d_takes(recs, markerset, max(2, copies // len(recs)), seed)
         n_val = max(2, copies // 6)

@@ -29,7 +29,8 @@ The checkpoint: `context.extras["checkpoint"]` (a path or a loaded Checkpoint), 
 `context.calibration` (qtm_live.calibration.Calibration), the segment statistics and reference
 geometry come from it (labeller.calibrate: SDs it did not measure are the checkpoint's, lengths
 to markers it placed from the T-pose are not checked, nor filled from) and, if
-`calibration_finetune_s` > 0 and it has a moving trial, the network is fine-tuned on it first.
+`calibration_finetune_s` > 0, the network is fine-tuned first on a moving trial
+(labeller.calibrate.finetune_trials: not on a static trial, nor a saved calibration's YAML).
 The calibration also tells which of the marker set's joint triangles are quasi-rigid for this
 subject (knee-calf-ankle when the knee marker sits on the joint axis: distance SD of a few
 mm); those join the rigid checks and the Procrustes fill, so a calf marker given a missing
