@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from qtm_live.fusion.rule import FuseParams, fuse_labels, geometry_scores
+from qtm_live.fusion.rule import FuseParams, fuse_labels, geometry_scores, scores_matrix
 from qtm_live.fusion.votes import GeometryVotes, VoteSnapshot, identity_keys
 
 M = 5  # markers
@@ -73,10 +73,10 @@ def test_a_split_geometry_vote_does_not_overrule_the_lstm():
 
 
 def test_agreement_adds_up():
-    # both say 2 for point 0; point 1 has the LSTM's 2 as well but weaker: point 0 keeps it,
-    # point 1 falls back on nothing (its only label is taken)
-    lab, _ = fuse([2, 2], [0.5, 0.6], votes({2: 10}, {}))
-    assert lab.tolist() == [2, -1]
+    # point 0: both say 2 (0.5 + 1.0); point 1: the LSTM says 3 (0.6), the geometry 2 (1.0):
+    # 2 to point 0 and 3 to point 1 (2.1 in all) beats 2 to point 1 (1.0)
+    lab, _ = fuse([2, 3], [0.5, 0.6], votes({2: 10}, {2: 10}))
+    assert lab.tolist() == [2, 3]
 
 
 def test_one_label_per_marker_the_stronger_claim_wins():
@@ -138,3 +138,44 @@ def test_votes_channel_gives_the_newest_snapshot_at_least_lag_frames_old():
 def test_identity_keys_track_ids_first():
     k = identity_keys(np.array([5, -1, 0]), np.array([9, 9, 3]))
     assert k.tolist() == [10, 19, 0]
+
+
+def reference_fuse(lstm, conf, v, current, pinned, p):
+    """The module docstring's rule done the slow way: dense S, Hungarian, keep rule."""
+    from scipy.optimize import linear_sum_assignment
+
+    s = scores_matrix(lstm, conf, v, current, pinned, p)
+    g = geometry_scores(v, p)
+    r, col = linear_sum_assignment(s, maximize=True)
+    out, c = np.full(len(lstm), -1), np.zeros(len(lstm))
+    for i, m in zip(r, col):
+        own = lstm[i] == m
+        if s[i, m] > 0 and (own or s[i, m] >= p.min_score or pinned[i] >= 0):
+            out[i] = m
+            c[i] = conf[i] if own else min(1.0, g[i, m])
+            c[i] = max(c[i], 0.99) if pinned[i] >= 0 else c[i]
+    return out, c
+
+
+def test_same_as_the_dense_rule_on_random_frames():
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n = int(rng.integers(1, 9))
+        lstm = np.full(n, -1)
+        k = int(rng.integers(0, min(n, M) + 1))
+        lstm[rng.choice(n, k, replace=False)] = rng.choice(M, k, replace=False)  # one each
+        conf = np.where(lstm >= 0, rng.random(n), 0.0).astype(np.float32)
+        v = np.where(rng.random((n, M)) < 0.3, rng.random((n, M)) * 12, 0.0).astype(np.float32)
+        v[rng.random(n) < 0.3] = 0.0
+        agree = rng.random(n) < 0.5  # often the geometry's best is the LSTM's label
+        for i in np.flatnonzero(agree & (lstm >= 0)):
+            v[i, lstm[i]] = v[i].max() + 5
+        current = np.where(rng.random(n) < 0.6, lstm, rng.integers(-1, M, n))
+        pinned = np.full(n, -1)
+        if (lstm >= 0).any() and rng.random() < 0.3:
+            i = int(rng.choice(np.flatnonzero(lstm >= 0)))
+            pinned[i] = lstm[i]
+        got, gc = fuse_labels(lstm, conf, v, current, pinned, P)
+        want, wc = reference_fuse(lstm, conf, v, current, pinned, P)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_allclose(gc, wc, rtol=1e-6, atol=1e-7)

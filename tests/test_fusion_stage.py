@@ -245,3 +245,29 @@ def test_fusion_beats_an_lstm_trained_for_another_marker_placement(take):
     assert acc["fused"] >= max(acc["lstm"], acc["geometry"]) - 0.005, acc
     assert f1["fused"] >= max(f1["lstm"], f1["geometry"]) - 0.005, f1
     assert s["fused"].label_changes_per_1000 <= max(1.0, 2 * s["geometry"].label_changes_per_1000)
+
+
+def test_pins_hold_among_flagged_points():
+    """Pinned pelvis points keep their labels against the geometry's votes, also when
+    flagged points come before them (the pins are indices of the whole frame)."""
+    spine, lw, rw = (MS.index[n] for n in ("SPINE", "LWAIST", "RWAIST"))
+    ids = np.arange(6)
+    lab = np.array([-1, spine, -1, lw, rw, 7], np.int16)
+    f = Frame(
+        number=2,
+        timestamp_us=0,
+        positions=np.zeros((6, 3)),
+        ids=ids,
+        flags=np.array([1, 0, 1, 0, 0, 0], np.uint16),
+        labels=lab,
+        confidences=np.array([0, 0.99, 0, 0.99, 0.99, 0.5], np.float32),
+        meta={"pelvis": {"points": [1, 3, 4]}},
+    )
+    ch = GeometryVotes()
+    v = np.zeros((6, MS.n_markers), np.float32)
+    v[1, 7] = v[3, 7] = v[4, 9] = 30  # the geometry disagrees with every pin
+    v[5, lw] = 30  # and wants LWAIST for point 5
+    ch.publish(VoteSnapshot.build(1, identity_keys(np.full(6, -1), ids), v))
+    out = fuse_stage(ch).step(f)
+    assert out.labels[[1, 3, 4]].tolist() == [spine, lw, rw]
+    assert out.labels[5] == 7 and (out.labels[[0, 2]] == -1).all()

@@ -59,14 +59,12 @@ def geometry_scores(votes: np.ndarray, p: FuseParams) -> np.ndarray:
     """G (n, M): each label's share of a track's votes, times min(1, v1 / full_votes) for the
     best label's votes v1; rows whose best label has fewer than `min_votes` are 0."""
     votes = np.asarray(votes, np.float64)
-    n, m = votes.shape
-    if n == 0 or m == 0:
-        return np.zeros((n, m))
+    if votes.size == 0:
+        return np.zeros(votes.shape)
     v1 = votes.max(axis=1)
-    counts = (v1 > 0) & (v1 >= p.min_votes)
-    weight = np.where(
-        counts, np.minimum(1.0, v1 / p.full_votes) / np.maximum(votes.sum(axis=1), _EPS), 0.0
-    )
+    # min(1, v1 / full) / total, written as min(v1, full) / (full * total)
+    weight = np.minimum(v1, p.full_votes) / (p.full_votes * np.maximum(votes.sum(axis=1), _EPS))
+    weight[(v1 <= 0) | (v1 < p.min_votes)] = 0.0
     return votes * weight[:, None]
 
 
@@ -83,37 +81,119 @@ def fuse_labels(
     lstm_labels, lstm_conf (n,): the LSTM's labels and confidences; votes (n, M): the
     geometry's votes per marker for each point's track (zeros: none); current (n,): the
     track's published label last frame (-1 none); pinned (n,): a label that must be kept.
-    A label kept from the LSTM keeps its confidence; one taken from the geometry gets its G."""
+    A label kept from the LSTM keeps its confidence; one taken from the geometry gets its G.
+
+    Cost: this runs on the latency path every frame, on tens of points with a few candidate
+    labels each, where each numpy call on a small array costs microseconds; so the scores are
+    kept per point as {label: score} (the nonzero entries of S) in plain Python, and the
+    Hungarian solver runs only when two points' best labels collide (when every point's best
+    label is its own, taking each point's best is the optimal assignment). Same results as the
+    dense S of the module docstring (`scores_matrix`, used by the tests)."""
     n, n_mk = votes.shape
+    stands = lstm_stands(
+        counted_best(votes, p), lstm_labels.tolist(), current.tolist(), pinned.tolist()
+    )
+    if stands:
+        conf = np.array(lstm_conf, np.float32)
+        pin = pinned >= 0
+        conf[pin] = np.maximum(conf[pin], 0.99)
+        return np.array(lstm_labels, np.int64), conf
     labels = np.full(n, UNLABELLED, np.int64)
     conf = np.zeros(n, np.float32)
-    if n == 0:
-        return labels, conf
-    rows = np.arange(n)
-    lstm_labels = np.asarray(lstm_labels, np.int64)
-    lstm_conf = np.asarray(lstm_conf, np.float64)
-    current = np.asarray(current, np.int64)
-    pinned = np.asarray(pinned, np.int64)
-    geo = geometry_scores(votes, p)
-    s = p.geometry_weight * geo
-    has_lstm = (lstm_labels >= 0) & (lstm_labels < n_mk)
-    # an LSTM label of confidence 0 still scores: with no geometry evidence nothing changes
-    s[rows[has_lstm], lstm_labels[has_lstm]] += np.maximum(lstm_conf[has_lstm], _EPS)
-    held = (current >= 0) & (current < n_mk)
-    held[held] = s[rows[held], current[held]] > 0
-    s[rows[held], current[held]] += p.hysteresis
-    pin = (pinned >= 0) & (pinned < n_mk)
-    if pin.any():
-        pl = pinned[pin]
-        s[:, pl] = 0.0
-        s[pin, :] = 0.0
-        s[rows[pin], pl] = _PIN
-    r, col = linear_sum_assignment(s, maximize=True)
-    from_lstm = has_lstm[r] & (lstm_labels[r] == col)
-    keep = (s[r, col] > 0) & (from_lstm | (s[r, col] >= p.min_score) | pin[r])
-    r, col, from_lstm = r[keep], col[keep], from_lstm[keep]
-    labels[r] = col
-    conf[r] = np.where(from_lstm, lstm_conf[r], np.minimum(1.0, geo[r, col]))
-    if pin.any():
-        conf[pin] = np.maximum(conf[pin], 0.99)
+    geo, cand = _candidates(lstm_labels, lstm_conf, votes, current, pinned, p)
+    pick = [max(c.items(), key=_score) if c else None for c in cand]
+    cols = [b[0] for b in pick if b is not None and b[1] > 0]
+    if len(set(cols)) < len(cols):  # two points want one label: solve the assignment
+        s = np.zeros((n, n_mk))
+        for i, c in enumerate(cand):
+            for m, v in c.items():
+                s[i, m] = v
+        rr, cc = linear_sum_assignment(s, maximize=True)
+        pick = [None] * n
+        for i, m in zip(rr.tolist(), cc.tolist()):
+            pick[i] = (m, float(s[i, m]))
+    lab = lstm_labels.tolist()
+    cf = lstm_conf.tolist()
+    pin = pinned.tolist()
+    for i, b in enumerate(pick):
+        if b is None:
+            continue
+        m, score = b
+        from_lstm = lab[i] == m
+        if score > 0 and (from_lstm or score >= p.min_score or 0 <= pin[i] < n_mk):
+            labels[i] = m
+            c = cf[i] if from_lstm else min(1.0, geo[i].get(m, 0.0))
+            conf[i] = max(c, 0.99) if 0 <= pin[i] < n_mk else c
     return labels, conf
+
+
+def counted_best(votes: np.ndarray, p: FuseParams) -> list[int]:
+    """Per row of `votes`: the best-voted label where the vote counts (>= min_votes), else -1."""
+    if votes.size == 0:
+        return [UNLABELLED] * len(votes)
+    v1 = votes.max(axis=1)
+    return np.where((v1 > 0) & (v1 >= p.min_votes), votes.argmax(axis=1), UNLABELLED).tolist()
+
+
+def lstm_stands(geometry_best: list, lstm: list, current: list, pinned: list) -> bool:
+    """True when the rule gives the LSTM's labels unchanged (the common frame, checked in
+    plain Python on lists of labels, -1 for none): wherever the geometry's vote counts
+    (`geometry_best` >= 0) its best label is the LSTM's label, no track was published with
+    another label than the LSTM's, and the pins are the LSTM's labels. Then every point's best
+    score is at its LSTM label or it has none, so the assignment is the LSTM's (one label per
+    marker, as the LSTM's own assignment gives)."""
+    for g, m, c, q in zip(geometry_best, lstm, current, pinned):
+        if (g >= 0 and g != m) or (c >= 0 and c != m) or (q >= 0 and q != m):
+            return False
+    return True
+
+
+def _score(item: tuple[int, float]) -> float:
+    return item[1]
+
+
+def _candidates(lstm_labels, lstm_conf, votes, current, pinned, p: FuseParams):
+    """Per point: G's nonzero entries {label: G} and S's nonzero entries {label: S}."""
+    n, n_mk = votes.shape
+    geo: list[dict[int, float]] = [{} for _ in range(n)]
+    cand: list[dict[int, float]] = [{} for _ in range(n)]
+    rr, cc = np.nonzero(votes)
+    vv = votes[rr, cc].tolist()
+    rr, cc = rr.tolist(), cc.tolist()
+    total = [0.0] * n
+    top = [0.0] * n
+    for r, v in zip(rr, vv):
+        total[r] += v
+        top[r] = max(top[r], v)
+    full, gw = p.full_votes, p.geometry_weight
+    for r, c, v in zip(rr, cc, vv):
+        t = top[r]
+        if t > 0 and t >= p.min_votes:
+            g = v * min(t, full) / (full * max(total[r], _EPS))
+            geo[r][c] = g
+            cand[r][c] = gw * g
+    for i, (m, c, cu) in enumerate(zip(lstm_labels.tolist(), lstm_conf.tolist(), current.tolist())):
+        d = cand[i]
+        if 0 <= m < n_mk:
+            # an LSTM label of confidence 0 still scores: with no geometry nothing changes
+            d[m] = d.get(m, 0.0) + max(c, _EPS)
+        if 0 <= cu < n_mk and d.get(cu, 0.0) > 0:
+            d[cu] += p.hysteresis
+    pins = {i: m for i, m in enumerate(pinned.tolist()) if 0 <= m < n_mk}
+    if pins:
+        taken = set(pins.values())
+        for i in range(n):
+            if i in pins:
+                cand[i] = {pins[i]: _PIN}
+            elif taken.intersection(cand[i]):
+                cand[i] = {m: v for m, v in cand[i].items() if m not in taken}
+    return geo, cand
+
+
+def scores_matrix(lstm_labels, lstm_conf, votes, current, pinned, p: FuseParams) -> np.ndarray:
+    """The dense S (n, M) of the module docstring, pins applied (for tests and inspection)."""
+    s = np.zeros(votes.shape)
+    for i, c in enumerate(_candidates(lstm_labels, lstm_conf, votes, current, pinned, p)[1]):
+        for m, v in c.items():
+            s[i, m] = v
+    return s

@@ -32,34 +32,38 @@ def identity_keys(track_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class VoteSnapshot:
     """The geometry's votes after frame `frame`: `votes[j]` (n_markers,) for identity
-    `keys[j]` (sorted, unique); a vote is one frame's answer, decayed with the vote half-life."""
+    `keys[j]`; a vote is one frame's answer, decayed with the vote half-life. Built on the
+    geometry's side (off the latency path) with what the reader looks up each frame: the row
+    of each identity and its best-voted label with that label's votes."""
 
     frame: int
-    keys: np.ndarray  # (k,) int64, ascending
-    votes: np.ndarray  # (k, n_markers) float32
+    keys: np.ndarray  # (k,) int64, unique
+    votes: np.ndarray  # (k + 1, n_markers) float32; the last row is zeros (unknown identities)
+    rows: dict[int, int]  # identity -> row
+    best: dict[int, tuple[int, float]]  # identity -> (best-voted label, its votes)
 
     @classmethod
-    def build(cls, frame: int, keys: np.ndarray, votes: np.ndarray) -> VoteSnapshot:
-        keys = np.asarray(keys, dtype=np.int64)
+    def build(cls, frame: int, keys, votes) -> VoteSnapshot:
+        keys = np.asarray(keys, dtype=np.int64).reshape(-1)
         votes = np.asarray(votes, dtype=np.float32).reshape(len(keys), -1)
-        order = np.argsort(keys, kind="stable")
-        keys, votes = keys[order], votes[order]
-        if len(keys) > 1 and (np.diff(keys) == 0).any():  # one row per identity: the last given
-            last = np.append(np.diff(keys) != 0, True)
-            keys, votes = keys[last], votes[last]
+        rows = {k: j for j, k in enumerate(keys.tolist())}  # a key given twice: its last row
+        top = votes.argmax(axis=1).tolist() if votes.size else [-1] * len(keys)
+        top_votes = votes.max(axis=1).tolist() if votes.size else [0.0] * len(keys)
+        best = {k: (top[j], top_votes[j]) for k, j in rows.items()}
+        padded = np.zeros((len(keys) + 1, votes.shape[1]), np.float32)
+        padded[:-1] = votes
         keys.flags.writeable = False
-        votes.flags.writeable = False
-        return cls(int(frame), keys, votes)
+        padded.flags.writeable = False
+        return cls(int(frame), keys, padded, rows, best)
 
-    def lookup(self, keys: np.ndarray, n_markers: int) -> np.ndarray:
+    def lookup(self, keys, n_markers: int) -> np.ndarray:
         """(n, n_markers) votes of `keys`, zeros for identities the snapshot does not know."""
-        keys = np.asarray(keys, dtype=np.int64)
-        out = np.zeros((len(keys), n_markers), dtype=np.float32)
-        if not len(self.keys) or not len(keys):
-            return out
-        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-        hit = self.keys[pos] == keys
-        out[hit] = self.votes[pos[hit], :n_markers]
+        unknown = len(self.votes) - 1
+        get = self.rows.get
+        rows = [get(k, unknown) for k in np.asarray(keys).tolist()]
+        out = self.votes.take(rows, axis=0)
+        if out.shape[1] != n_markers:  # another marker set's votes: as many columns as asked
+            out = np.pad(out[:, :n_markers], ((0, 0), (0, max(0, n_markers - out.shape[1]))))
         return out
 
 

@@ -19,11 +19,13 @@ changed and the lag used. Label revisions of the published labels replace the LS
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 from qtm_live.errors import ConfigError
 from qtm_live.frame import Frame
-from qtm_live.fusion.rule import FuseParams, fuse_labels
+from qtm_live.fusion.rule import FuseParams, fuse_labels, lstm_stands
 from qtm_live.fusion.votes import GeometryVotes, identity_keys
 from qtm_live.session import Revision
 from qtm_live.stages.base import Stage, register_stage
@@ -57,13 +59,19 @@ class FuseStage(Stage):
         # (live, the worker may still publish a few of those after the pipeline reset).
         self._start: int | None = None
 
-    def _pinned(self, frame: Frame) -> np.ndarray:
-        pinned = np.full(frame.n, -1, np.int64)
+    def _pinned(self, frame: Frame, usable: np.ndarray, whole: bool) -> list[int]:
+        """The pelvis stage's pinned labels of the usable points (-1 elsewhere)."""
+        pinned = [-1] * len(usable)
         pel = frame.meta.get("pelvis")
-        pts = [int(i) for i in (pel.get("points") or [])] if hasattr(pel, "get") else []
-        if len(pts) == 3:
+        pts = pel.get("points") if hasattr(pel, "get") else None
+        if pts is not None and len(pts) == 3:
+            order = None if whole else usable.tolist()
             for i, m in zip(pts, self._pins):
-                if 0 <= i < frame.n and m >= 0:
+                i = int(i)
+                if order is not None:  # the point's place among the usable ones, if usable
+                    j = bisect.bisect_left(order, i)
+                    i = j if j < len(order) and order[j] == i else -1
+                if 0 <= i < len(pinned) and m >= 0:
                     pinned[i] = m
         return pinned
 
@@ -72,33 +80,42 @@ class FuseStage(Stage):
             return frame
         p: FuseParams = self.params  # type: ignore[assignment]
         self._t += 1
-        n_mk = self.context.markerset.n_markers
-        keys = identity_keys(frame.track_ids, frame.ids)
-        usable = np.flatnonzero(frame.flags == 0)
-        lstm = frame.labels.astype(np.int64)
-        labels, conf = lstm.copy(), frame.confidences.copy()
         if self._start is None:
             self._start = frame.number
         snap = self.votes.at(frame.number, p.lag_frames)
         if snap is not None and snap.frame < self._start:
             snap = None
-        changed = 0
-        if snap is not None and len(usable):
-            uk = keys[usable]
-            current = np.fromiter(
-                (self._published.get(k, -1) for k in uk.tolist()), np.int64, len(uk)
-            )
-            lab_u, conf_u = fuse_labels(
-                lstm[usable],
-                frame.confidences[usable],
-                snap.lookup(uk, n_mk),
-                current,
-                self._pinned(frame)[usable],
-                p,
-            )
-            labels[usable], conf[usable] = lab_u, conf_u
-            changed = int(np.count_nonzero(lab_u != lstm[usable]))
-        revisions = self._remember(frame, keys, usable, labels)
+        # every point usable (the common frame): no gathers into the usable subset
+        whole = not frame.flags.any()
+        usable = np.arange(frame.n) if whole else (frame.flags == 0).nonzero()[0]
+        if whole:
+            keys, lstm_u = identity_keys(frame.track_ids, frame.ids), frame.labels
+        else:
+            keys = identity_keys(frame.track_ids[usable], frame.ids[usable])
+            lstm_u = frame.labels[usable]
+        key_list, lstm_list = keys.tolist(), lstm_u.tolist()
+        published = self._published
+        current = [published.get(k, -1) for k in key_list]
+        new, conf_u = lstm_list, None
+        if snap is not None and key_list:
+            pinned = self._pinned(frame, usable, whole)
+            get, mv, none = snap.best.get, max(p.min_votes, 1e-12), (-1, 0.0)
+            geometry_best = [b[0] if (b := get(k, none))[1] >= mv else -1 for k in key_list]
+            if not lstm_stands(geometry_best, lstm_list, current, pinned):
+                lab_u, conf_u = fuse_labels(
+                    lstm_u.astype(np.int64),
+                    frame.confidences[usable],
+                    snap.lookup(key_list, self.context.markerset.n_markers),
+                    np.array(current, np.int64),
+                    np.array(pinned, np.int64),
+                    p,
+                )
+                new = lab_u.tolist()
+        revisions = self._revisions(frame, usable, current, new, lstm_list)
+        published.update(zip(key_list, new))
+        self._seen.update(dict.fromkeys(key_list, self._t))
+        self._forget()
+        changed = 0 if new is lstm_list else sum(a != b for a, b in zip(new, lstm_list))
         meta: dict = {
             "lstm_labels": frame.labels,
             "fusion": {
@@ -106,48 +123,50 @@ class FuseStage(Stage):
                 "lag_frames": None if snap is None else frame.number - snap.frame,
             },
         }
-        old = [
-            r
-            for r in frame.meta.get("revisions", ())
-            if not str(getattr(r, "reason", "")).startswith(_LSTM_REASON)
-        ]
-        if revisions or len(old) != len(frame.meta.get("revisions", ())):
-            meta["revisions"] = old + revisions
-        out = labels.astype(np.int16)
-        out.flags.writeable = False
+        before = frame.meta.get("revisions", ())
+        kept = [r for r in before if not str(getattr(r, "reason", "")).startswith(_LSTM_REASON)]
+        if revisions or len(kept) != len(before):
+            meta["revisions"] = kept + revisions
+        if conf_u is None:  # the LSTM's labels stand: nothing to copy
+            return frame.evolve(meta_update=meta)
+        labels = frame.labels.copy()
+        conf = frame.confidences.copy()
+        labels[usable] = new
+        conf[usable] = conf_u
+        labels.flags.writeable = False
         conf.flags.writeable = False
-        return frame.evolve(labels=out, confidences=conf, meta_update=meta)
+        return frame.evolve(labels=labels, confidences=conf, meta_update=meta)
 
-    def _remember(
-        self, frame: Frame, keys: np.ndarray, usable: np.ndarray, labels: np.ndarray
-    ) -> list[Revision]:
-        """Record each usable track's published label; revisions where one changes."""
+    def _revisions(self, frame: Frame, usable, current: list, new: list, lstm) -> list[Revision]:
+        """A revision for each track whose published label changes from one label."""
+        out: list[Revision] = []
+        if current == new:
+            return out
         names = self.context.markerset.labels
-        revisions = []
-        lstm = frame.labels
-        for i in usable.tolist():
-            k, new = int(keys[i]), int(labels[i])
-            old = self._published.get(k, -1)
-            if old >= 0 and new != old:
-                tid = int(frame.track_ids[i])
-                reason = (
-                    "fuse: label dropped"
-                    if new < 0
-                    else ("fuse: LSTM" if new == lstm[i] else "fuse: geometry")
+        for j, (old, nl) in enumerate(zip(current, new)):
+            if old < 0 or nl == old:
+                continue
+            i = int(usable[j])
+            tid = int(frame.track_ids[i])
+            if nl < 0:
+                reason = "fuse: label dropped"
+            else:
+                reason = "fuse: LSTM" if nl == lstm[j] else "fuse: geometry"
+            out.append(
+                Revision(
+                    track_id=tid if tid >= 0 else -(int(frame.ids[i]) + 2),
+                    from_frame=frame.number,
+                    old_label=names[old],
+                    new_label=names[nl] if nl >= 0 else None,
+                    reason=reason,
                 )
-                revisions.append(
-                    Revision(
-                        track_id=tid if tid >= 0 else -(int(frame.ids[i]) + 2),
-                        from_frame=frame.number,
-                        old_label=names[old],
-                        new_label=names[new] if new >= 0 else None,
-                        reason=reason,
-                    )
-                )
-            self._published[k] = new
-            self._seen[k] = self._t
-        if self._t % 50 == 0:
-            horizon = self._t - self.params.forget_after_frames  # type: ignore[attr-defined]
-            for k in [k for k, t in self._seen.items() if t < horizon]:
-                del self._seen[k], self._published[k]
-        return revisions
+            )
+        return out
+
+    def _forget(self) -> None:
+        """Drop tracks unseen for `forget_after_frames` (memory stays bounded)."""
+        if self._t % 50:
+            return
+        horizon = self._t - self.params.forget_after_frames  # type: ignore[attr-defined]
+        for k in [k for k, t in self._seen.items() if t < horizon]:
+            del self._seen[k], self._published[k]

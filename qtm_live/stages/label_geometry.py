@@ -1,10 +1,11 @@
-"""Live cross-check: the geometry labeller of thesis chapter 4 beside the LSTM labeller.
+"""The geometry labeller of thesis chapter 4 live, beside the LSTM labeller, after publishing.
 
-It never changes `frame.labels` (the LSTM stage's, with the pelvis stage's pins). It writes its
-own labels to `meta["geometry_labels"]` ((n,) int16, -1 unlabelled) and the per-frame
-disagreement to `meta["disagreement"]` = {"count", "fraction", "usable"}: usable points where the
-two labellers differ (one labels and the other does not, or they give different labels), and
-their share of the usable points, so the runtime's stats can publish a disagreement rate.
+It never changes `frame.labels` (the published ones: the fuse stage's, from the LSTM's and
+this stage's votes of earlier frames). It writes its own labels to `meta["geometry_labels"]`
+((n,) int16, -1 unlabelled) and the per-frame disagreement to `meta["disagreement"]` =
+{"count", "fraction", "usable"}: usable points where its labels and the published ones differ
+(one labels and the other does not, or they give different labels), and their share of the
+usable points, so the runtime's stats can publish a disagreement rate.
 
 Each frame runs the chain of section 4.3.3 on the frame's own distances (qtm_live.geometry.live)
 from the pelvis the pelvis stage found (`meta["pelvis"]["points"]`, and its carried
