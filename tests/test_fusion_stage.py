@@ -118,12 +118,15 @@ def test_lag_frames_and_older_votes_when_the_geometry_falls_behind(take):
     frames = lstm_like_frames(take)[:40]
     ch = truth_votes(take, frames[:10])  # the geometry has done frames 1-10 only
     stage = fuse_stage(ch, lag_frames=3)
-    lags = [stage.step(f).meta["fusion"]["lag_frames"] for f in frames[:20]]
-    numbers = [f.number for f in frames[:20]]
+    lags = [stage.step(f).meta["fusion"]["lag_frames"] for f in frames[:22]]
+    numbers = [f.number for f in frames[:22]]
     assert lags[:3] == [None] * 3  # frames 1-3: nothing 3 frames old
     assert lags[3:10] == [3] * 7
-    # then frame 10's votes, the newest there are, however old
-    assert lags[10:] == [max(3, n - frames[9].number) for n in numbers[10:]]
+    # then frame 10's votes, the newest there are, until they are max_lag_frames (10) old
+    assert lags[10:] == [
+        (lag if lag <= 10 else None) for lag in (max(3, n - frames[9].number) for n in numbers[10:])
+    ]
+    assert lags[-1] is None
 
 
 def test_votes_of_an_earlier_stream_are_not_used(take):

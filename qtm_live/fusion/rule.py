@@ -46,6 +46,9 @@ class FuseParams(StageParams):
     """The fuse stage's parameters, which are the rule's (one source of names and defaults)."""
 
     lag_frames: int = Field(1, ge=1, le=8)  # geometry evidence of frame t - lag at frame t
+    # live, when the geometry has fallen further behind: votes up to this old are used, older
+    # ones not (the LSTM's labels stand), so an overloaded worker does not steer the labels
+    max_lag_frames: int = Field(10, ge=1)
     min_votes: float = Field(1.0, ge=0)  # votes the geometry's best label needs to count at all
     full_votes: float = Field(3.0, gt=0)  # votes at which a unanimous geometry label has strength 1
     geometry_weight: float = Field(1.0, ge=0)
@@ -83,48 +86,73 @@ def fuse_labels(
     track's published label last frame (-1 none); pinned (n,): a label that must be kept.
     A label kept from the LSTM keeps its confidence; one taken from the geometry gets its G.
 
-    Cost: this runs on the latency path every frame, on tens of points with a few candidate
-    labels each, where each numpy call on a small array costs microseconds; so the scores are
-    kept per point as {label: score} (the nonzero entries of S) in plain Python, and the
-    Hungarian solver runs only when two points' best labels collide (when every point's best
-    label is its own, taking each point's best is the optimal assignment). Same results as the
-    dense S of the module docstring (`scores_matrix`, used by the tests)."""
-    n, n_mk = votes.shape
-    stands = lstm_stands(
-        counted_best(votes, p), lstm_labels.tolist(), current.tolist(), pinned.tolist()
-    )
-    if stands:
+    Cost: this runs on the latency path every frame, on tens of points, where each numpy call
+    on a small array costs microseconds: the frame where the LSTM's labels stand is told in
+    plain Python (`lstm_stands`); otherwise G is one dense product, the few entries the LSTM,
+    the hysteresis and the pins add are set one by one, and the Hungarian solver runs only
+    when two points' best labels collide (when every point's best label is its own, taking
+    each point's best is the optimal assignment)."""
+    if lstm_stands(counted_best(votes, p), lstm_labels.tolist(), current.tolist(), pinned.tolist()):
         conf = np.array(lstm_conf, np.float32)
-        pin = pinned >= 0
-        conf[pin] = np.maximum(conf[pin], 0.99)
+        pins = pinned >= 0
+        conf[pins] = np.maximum(conf[pins], 0.99)
         return np.array(lstm_labels, np.int64), conf
+    return assign_fused(lstm_labels, lstm_conf, votes, current, pinned, p)
+
+
+def assign_fused(
+    lstm_labels: np.ndarray,
+    lstm_conf: np.ndarray,
+    votes: np.ndarray,
+    current: np.ndarray,
+    pinned: np.ndarray,
+    p: FuseParams,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`fuse_labels` without its shortcut for the frame where the LSTM's labels stand (for a
+    caller that has told that already, as the fuse stage does from the votes' summary)."""
+    n, n_mk = votes.shape
+    lab, cf, pin = lstm_labels.tolist(), lstm_conf.tolist(), pinned.tolist()
+    geo = geometry_scores(votes, p)
+    s = scores_matrix(lstm_labels, lstm_conf, votes, current, pinned, p, geo=geo)
+    col = s.argmax(axis=1).tolist()
+    best = s.max(axis=1).tolist()
+    rows = [i for i in range(n) if best[i] > 0]
+    cols = [col[i] for i in rows]
+    if len(set(cols)) < len(cols):  # two points want one label: solve the assignment
+        r, c = linear_sum_assignment(s, maximize=True)
+        rows, cols = r.tolist(), c.tolist()
     labels = np.full(n, UNLABELLED, np.int64)
     conf = np.zeros(n, np.float32)
-    geo, cand = _candidates(lstm_labels, lstm_conf, votes, current, pinned, p)
-    pick = [max(c.items(), key=_score) if c else None for c in cand]
-    cols = [b[0] for b in pick if b is not None and b[1] > 0]
-    if len(set(cols)) < len(cols):  # two points want one label: solve the assignment
-        s = np.zeros((n, n_mk))
-        for i, c in enumerate(cand):
-            for m, v in c.items():
-                s[i, m] = v
-        rr, cc = linear_sum_assignment(s, maximize=True)
-        pick = [None] * n
-        for i, m in zip(rr.tolist(), cc.tolist()):
-            pick[i] = (m, float(s[i, m]))
-    lab = lstm_labels.tolist()
-    cf = lstm_conf.tolist()
-    pin = pinned.tolist()
-    for i, b in enumerate(pick):
-        if b is None:
-            continue
-        m, score = b
-        from_lstm = lab[i] == m
-        if score > 0 and (from_lstm or score >= p.min_score or 0 <= pin[i] < n_mk):
+    for i, m in zip(rows, cols):
+        score = float(s[i, m])
+        own, pinned_i = lab[i] == m, 0 <= pin[i] < n_mk
+        if score > 0 and (own or score >= p.min_score or pinned_i):
             labels[i] = m
-            c = cf[i] if from_lstm else min(1.0, geo[i].get(m, 0.0))
-            conf[i] = max(c, 0.99) if 0 <= pin[i] < n_mk else c
+            c = cf[i] if own else min(1.0, float(geo[i, m]))
+            conf[i] = max(c, 0.99) if pinned_i else c
     return labels, conf
+
+
+def scores_matrix(
+    lstm_labels, lstm_conf, votes, current, pinned, p: FuseParams, *, geo: np.ndarray | None = None
+) -> np.ndarray:
+    """S (n, M) of the module docstring, pins applied: the geometry's G (dense, `geo` if
+    given), then the LSTM's labels, the hysteresis and the pins, a few entries each."""
+    n_mk = votes.shape[1]
+    s = (geometry_scores(votes, p) if geo is None else geo) * p.geometry_weight
+    for i, (m, c, cu) in enumerate(zip(lstm_labels.tolist(), lstm_conf.tolist(), current.tolist())):
+        if 0 <= m < n_mk:
+            # an LSTM label of confidence 0 still scores: with no geometry nothing changes
+            s[i, m] += max(c, _EPS)
+        if 0 <= cu < n_mk and s[i, cu] > 0:
+            s[i, cu] += p.hysteresis
+    pins = [(i, m) for i, m in enumerate(pinned.tolist()) if 0 <= m < n_mk]
+    for i, m in pins:  # a pinned label belongs to its point only
+        s[:, m] = 0.0
+        s[i, :] = 0.0
+    for i, m in pins:
+        s[i, m] = _PIN
+    return s
 
 
 def counted_best(votes: np.ndarray, p: FuseParams) -> list[int]:
@@ -146,54 +174,3 @@ def lstm_stands(geometry_best: list, lstm: list, current: list, pinned: list) ->
         if (g >= 0 and g != m) or (c >= 0 and c != m) or (q >= 0 and q != m):
             return False
     return True
-
-
-def _score(item: tuple[int, float]) -> float:
-    return item[1]
-
-
-def _candidates(lstm_labels, lstm_conf, votes, current, pinned, p: FuseParams):
-    """Per point: G's nonzero entries {label: G} and S's nonzero entries {label: S}."""
-    n, n_mk = votes.shape
-    geo: list[dict[int, float]] = [{} for _ in range(n)]
-    cand: list[dict[int, float]] = [{} for _ in range(n)]
-    rr, cc = np.nonzero(votes)
-    vv = votes[rr, cc].tolist()
-    rr, cc = rr.tolist(), cc.tolist()
-    total = [0.0] * n
-    top = [0.0] * n
-    for r, v in zip(rr, vv):
-        total[r] += v
-        top[r] = max(top[r], v)
-    full, gw = p.full_votes, p.geometry_weight
-    for r, c, v in zip(rr, cc, vv):
-        t = top[r]
-        if t > 0 and t >= p.min_votes:
-            g = v * min(t, full) / (full * max(total[r], _EPS))
-            geo[r][c] = g
-            cand[r][c] = gw * g
-    for i, (m, c, cu) in enumerate(zip(lstm_labels.tolist(), lstm_conf.tolist(), current.tolist())):
-        d = cand[i]
-        if 0 <= m < n_mk:
-            # an LSTM label of confidence 0 still scores: with no geometry nothing changes
-            d[m] = d.get(m, 0.0) + max(c, _EPS)
-        if 0 <= cu < n_mk and d.get(cu, 0.0) > 0:
-            d[cu] += p.hysteresis
-    pins = {i: m for i, m in enumerate(pinned.tolist()) if 0 <= m < n_mk}
-    if pins:
-        taken = set(pins.values())
-        for i in range(n):
-            if i in pins:
-                cand[i] = {pins[i]: _PIN}
-            elif taken.intersection(cand[i]):
-                cand[i] = {m: v for m, v in cand[i].items() if m not in taken}
-    return geo, cand
-
-
-def scores_matrix(lstm_labels, lstm_conf, votes, current, pinned, p: FuseParams) -> np.ndarray:
-    """The dense S (n, M) of the module docstring, pins applied (for tests and inspection)."""
-    s = np.zeros(votes.shape)
-    for i, c in enumerate(_candidates(lstm_labels, lstm_conf, votes, current, pinned, p)[1]):
-        for m, v in c.items():
-            s[i, m] = v
-    return s

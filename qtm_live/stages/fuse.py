@@ -4,17 +4,19 @@ Runs right after `label_lstm`, before publishing. The geometry labeller (`label_
 runs after publishing, off the latency path, and leaves its per-track votes in a
 `qtm_live.fusion.votes.GeometryVotes`, which `Pipeline.from_config` hands to this stage
 (`evidence_from: label_geometry` in configs/pipeline.yaml). At frame t the stage reads the
-votes of frame t - `lag_frames` (1 by default: the frame published just before; live, older
-ones if the geometry has fallen further behind, never newer) and applies the rule of
-`qtm_live.fusion.rule` per track, with hysteresis on the label each track was published with.
-Offline (`qtm-live label`, qtm_live.offline) every frame's geometry step runs before the next
-frame, so the lag there is exactly `lag_frames`, the same as live when the geometry keeps up.
+votes of frame t - `lag_frames` (1 by default: the frame published just before) and applies
+the rule of `qtm_live.fusion.rule` per track, with hysteresis on the label each track was
+published with. Live, if the geometry has fallen further behind, it takes the newest votes
+there are (never newer than t - lag_frames), up to `max_lag_frames` old; older than that, or
+none of this stream yet (the first frame of a take, a marker set the geometry cannot label),
+the LSTM's labels are published as they are. Offline (`qtm-live label`, qtm_live.offline)
+every frame's geometry step runs before the next frame, so the lag there is exactly
+`lag_frames`: the same labels as live whenever the geometry keeps up.
 
-With no votes wired (the stage built alone) it passes frames through; with a channel that
-has no snapshot of this stream old enough yet (the first frame of a take, a marker set the
-geometry cannot label) the LSTM's labels are published as they are. The LSTM's own labels stay on the frame in
-`meta["lstm_labels"]` ((n,) int16) and `meta["fusion"]` says how many labels the geometry
-changed and the lag used. Label revisions of the published labels replace the LSTM's.
+Built alone (nothing wired) it passes frames through. The LSTM's own labels stay on the frame
+in `meta["lstm_labels"]` ((n,) int16, for the points as label_lstm left them) and
+`meta["fusion"]` says how many labels the geometry changed and the lag used. Revisions of the
+published labels replace the LSTM's.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 
 from qtm_live.errors import ConfigError
 from qtm_live.frame import Frame
-from qtm_live.fusion.rule import FuseParams, fuse_labels, lstm_stands
+from qtm_live.fusion.rule import FuseParams, assign_fused, lstm_stands
 from qtm_live.fusion.votes import GeometryVotes, identity_keys
 from qtm_live.session import Revision
 from qtm_live.stages.base import Stage, register_stage
@@ -83,8 +85,11 @@ class FuseStage(Stage):
         if self._start is None:
             self._start = frame.number
         snap = self.votes.at(frame.number, p.lag_frames)
-        if snap is not None and snap.frame < self._start:
-            snap = None
+        if snap is not None and (
+            snap.frame < self._start
+            or frame.number - snap.frame > max(p.max_lag_frames, p.lag_frames)
+        ):
+            snap = None  # another stream's votes, or too old to steer this frame
         # every point usable (the common frame): no gathers into the usable subset
         whole = not frame.flags.any()
         usable = np.arange(frame.n) if whole else (frame.flags == 0).nonzero()[0]
@@ -102,7 +107,7 @@ class FuseStage(Stage):
             get, mv, none = snap.best.get, max(p.min_votes, 1e-12), (-1, 0.0)
             geometry_best = [b[0] if (b := get(k, none))[1] >= mv else -1 for k in key_list]
             if not lstm_stands(geometry_best, lstm_list, current, pinned):
-                lab_u, conf_u = fuse_labels(
+                lab_u, conf_u = assign_fused(
                     lstm_u.astype(np.int64),
                     frame.confidences[usable],
                     snap.lookup(key_list, self.context.markerset.n_markers),
