@@ -274,3 +274,20 @@ def test_pins_hold_among_flagged_points():
     out = fuse_stage(ch).step(f)
     assert out.labels[[1, 3, 4]].tolist() == [spine, lw, rw]
     assert out.labels[5] == 7 and (out.labels[[0, 2]] == -1).all()
+
+
+def test_frames_without_points_pass_both_stages():
+    """A frame with no point at all (or none usable): the geometry publishes an empty
+    snapshot, the fuse stage reads it; the next frames are labelled as usual (a frame of 0
+    points once failed in VoteSnapshot.build)."""
+    pipe = Pipeline.from_config(load_pipeline_config(), StageContext(rate=100.0))
+    geo = next(s for s in pipe.monitors if s.name == "label_geometry")
+    fuse = next(s for s in pipe.stages if s.name == "fuse")
+    for n in range(1, 4):
+        out = pipe.step(Frame.empty(number=n))
+        pipe.observe(out)
+        assert out.n == 0
+    assert geo.votes.at(4, 1).frame == 3
+    assert fuse.votes.at(4, 1).lookup([5, 7], MS.n_markers).shape == (2, MS.n_markers)
+    snap = VoteSnapshot.build(9, [], [])
+    assert snap.lookup([1], MS.n_markers).tolist() == [[0.0] * MS.n_markers]

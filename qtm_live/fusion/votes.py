@@ -45,7 +45,9 @@ class VoteSnapshot:
     @classmethod
     def build(cls, frame: int, keys, votes) -> VoteSnapshot:
         keys = np.asarray(keys, dtype=np.int64).reshape(-1)
-        votes = np.asarray(votes, dtype=np.float32).reshape(len(keys), -1)
+        votes = np.asarray(votes, dtype=np.float32)
+        if votes.ndim != 2:  # a list of rows, or no rows at all (a frame with no usable point)
+            votes = votes.reshape(len(keys), -1) if len(keys) else np.zeros((0, 0), np.float32)
         rows = {k: j for j, k in enumerate(keys.tolist())}  # a key given twice: its last row
         top = votes.argmax(axis=1).tolist() if votes.size else [-1] * len(keys)
         top_votes = votes.max(axis=1).tolist() if votes.size else [0.0] * len(keys)
