@@ -79,19 +79,18 @@ def run_take(name: str, raw, point_label, ms, ckpt, calibration=None) -> dict:
 
 def behind_geometry(got, truth: np.ndarray) -> tuple[int, int]:
     """Points the geometry alone labels right and the fused labels not, and how many of them
-    are in the first frame of a run in which the geometry labels that trajectory: the geometry
-    labels a frame from that frame, the fused labels have its votes a frame later, so there
-    the lag is the whole difference."""
+    the geometry labels in the first frame of a run of frames in which it labels that
+    trajectory: it labels a frame from that frame, the fused labels have its votes a frame
+    later, so there the lag is the whole difference (the rest: a noise point the LSTM labels
+    and the geometry leaves, or an LSTM label the geometry's vote does not overrule)."""
     bad = (got.geometry == truth) & (got.fused != truth)
     if not bad.any():
         return 0, 0
-    labelled = {
-        (f, p)
-        for f, p, g in zip(got.frame.tolist(), got.point.tolist(), got.geometry.tolist())
-        if g >= 0
-    }
+    frames, points, geo = got.frame.tolist(), got.point.tolist(), got.geometry.tolist()
+    labelled = {(f, p) for f, p, g in zip(frames, points, geo) if g >= 0}
     first = sum(
-        (f - 1, p) not in labelled for f, p in zip(got.frame[bad].tolist(), got.point[bad].tolist())
+        got.geometry[i] >= 0 and (frames[i] - 1, points[i]) not in labelled
+        for i in np.flatnonzero(bad).tolist()
     )
     return int(bad.sum()), int(first)
 

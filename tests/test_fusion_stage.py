@@ -223,6 +223,13 @@ def test_offline_runs_the_geometry_and_equals_the_live_runtime(take):
         rt.observe(out)
         live.append(_labels_for_inputs(f, out)[0])
     np.testing.assert_array_equal(np.concatenate(live), offline.label)
+    # and the benchmark's three-way run publishes the same labels
+    from qtm_live.fusion.compare import label_three_ways
+
+    three = label_three_ways(
+        raw, Pipeline.from_config(load_pipeline_config(), StageContext(rate=raw.rate))
+    )
+    np.testing.assert_array_equal(three.fused, offline.label)
     changed = sum(f.meta["fusion"]["changed"] for f in sink.frames)
     assert all(f.meta["fusion"]["lag_frames"] in (None, 1) for f in sink.frames)
     assert changed >= 0
@@ -291,3 +298,59 @@ def test_frames_without_points_pass_both_stages():
     assert fuse.votes.at(4, 1).lookup([5, 7], MS.n_markers).shape == (2, MS.n_markers)
     snap = VoteSnapshot.build(9, [], [])
     assert snap.lookup([1], MS.n_markers).tolist() == [[0.0] * MS.n_markers]
+
+
+def test_revisions_are_those_of_the_published_labels():
+    """The LSTM's revisions give way to the published labels' own: a track the geometry moves
+    to another label is one revision ("fuse: geometry"); an LSTM change the fusion does not
+    publish is none; other stages' revisions stay."""
+    from qtm_live.session import Revision
+
+    ids = np.arange(2)
+    ch = GeometryVotes()
+    stage = fuse_stage(ch)
+
+    def frame(n, lab, conf, revs=()):
+        return Frame(
+            number=n,
+            timestamp_us=0,
+            positions=np.zeros((2, 3)),
+            ids=ids,
+            labels=np.array(lab, np.int16),
+            confidences=np.array(conf, np.float32),
+            meta={"revisions": list(revs)},
+        )
+
+    keys = identity_keys(np.full(2, -1), ids)
+    v = np.zeros((2, MS.n_markers), np.float32)
+    v[0, 4], v[1, 6] = 30, 30
+    stage.step(frame(1, [4, 6], [0.9, 0.9]))
+    ch.publish(VoteSnapshot.build(1, keys, v))
+    out = stage.step(frame(2, [4, 6], [0.9, 0.9]))
+    assert out.meta["fusion"]["lag_frames"] == 1 and not out.meta["revisions"]
+    # the LSTM turns point 0 into 5 (unsure) and says so; the geometry keeps it 4
+    ch.publish(VoteSnapshot.build(2, keys, v))
+    lstm_rev = Revision(
+        track_id=-2,
+        from_frame=3,
+        old_label=MS.labels[4],
+        new_label=MS.labels[5],
+        reason="label_lstm: evidence",
+    )
+    other = Revision(
+        track_id=7, from_frame=3, old_label=None, new_label=None, reason="stitch: split"
+    )
+    out = stage.step(frame(3, [5, 6], [0.5, 0.9], [lstm_rev, other]))
+    assert out.labels.tolist() == [4, 6]
+    assert out.meta["revisions"] == [other]
+    # the geometry turns point 1 into 8, the LSTM unsure of its 6: one revision, the geometry's
+    v[1, 6], v[1, 8] = 0, 30
+    ch.publish(VoteSnapshot.build(3, keys, v))
+    out = stage.step(frame(4, [4, 6], [0.9, 0.3]))
+    assert out.labels.tolist() == [4, 8]
+    (rev,) = out.meta["revisions"]
+    assert (rev.old_label, rev.new_label, rev.reason) == (
+        MS.labels[6],
+        MS.labels[8],
+        "fuse: geometry",
+    )
