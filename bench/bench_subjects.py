@@ -97,7 +97,9 @@ def main() -> int:
     ap.add_argument("--checkpoint", help="swimmer21 checkpoint (default: the shipped one)")
     ap.add_argument("--pig-checkpoint", help="pig21 checkpoint (default: the one pig21.yaml names)")
     ap.add_argument("--skip-synthetic", action="store_true")
-    ap.add_argument("--markersets", default="swimmer21,pig21", help="held-out subjects for these sets")
+    ap.add_argument(
+        "--markersets", default="swimmer21,pig21", help="held-out subjects for these sets"
+    )
     ap.add_argument("--skip-real", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)

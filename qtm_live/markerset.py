@@ -17,9 +17,33 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from qtm_live.config_io import load_yaml_model
 
-DEFAULT_MARKERSET = Path(__file__).resolve().parent.parent / "configs" / "markersets" / "swimmer21.yaml"
+DEFAULT_MARKERSET = (
+    Path(__file__).resolve().parent.parent / "configs" / "markersets" / "swimmer21.yaml"
+)
 
-SWIMMER21_LABELS = ["LHEAD", "RHEAD", "LSHO", "RSHO", "CHST", "STOM", "SPINE", "LWAIST", "RWAIST", "LHIP", "RHIP", "LKNEE", "RKNEE", "LCALF", "RCALF", "LANKLE", "RANKLE", "LELBOW", "RELBOW", "LHAND", "RHAND"]
+SWIMMER21_LABELS = [
+    "LHEAD",
+    "RHEAD",
+    "LSHO",
+    "RSHO",
+    "CHST",
+    "STOM",
+    "SPINE",
+    "LWAIST",
+    "RWAIST",
+    "LHIP",
+    "RHIP",
+    "LKNEE",
+    "RKNEE",
+    "LCALF",
+    "RCALF",
+    "LANKLE",
+    "RANKLE",
+    "LELBOW",
+    "RELBOW",
+    "LHAND",
+    "RHAND",
+]
 
 
 class _Strict(BaseModel):
@@ -72,7 +96,9 @@ class MarkerSet(_Strict):
         for i, m in enumerate(markers):
             if m.name in seen:
                 first = seen[m.name]
-                raise ValueError(f"duplicate marker name {m.name!r} (markers.{first} and markers.{i})")
+                raise ValueError(
+                    f"duplicate marker name {m.name!r} (markers.{first} and markers.{i})"
+                )
             seen[m.name] = i
         return markers
 
@@ -82,7 +108,7 @@ class MarkerSet(_Strict):
         names = [s.name for s in segments]
         dup = {n for n in names if names.count(n) > 1}
         if dup:
-            raise ValueError(f"duplicate segment name {sorted(dup)[0]!r}")
+            raise ValueError(f"duplicate segment name {min(dup)!r}")
         return segments
 
     @model_validator(mode="after")
@@ -91,7 +117,9 @@ class MarkerSet(_Strict):
         seg_names = {s.name for s in self.segments}
         for i, m in enumerate(self.markers):
             if m.segment not in seg_names:
-                raise ValueError(f"markers.{i}.segment: {m.name} names unknown segment {m.segment!r}")
+                raise ValueError(
+                    f"markers.{i}.segment: {m.name} names unknown segment {m.segment!r}"
+                )
         used = {m.segment for m in self.markers}
         for i, s in enumerate(self.segments):
             if s.name not in used:
@@ -148,7 +176,10 @@ class MarkerSet(_Strict):
         if height_mm <= 0:
             raise ValueError("height_mm must be positive")
         k = height_mm / self.reference_height_mm
-        markers = [m.model_copy(update={"tpose": tuple(float(v) * k for v in m.tpose)}) for m in self.markers]
+        markers = [
+            m.model_copy(update={"tpose": tuple(float(v) * k for v in m.tpose)})
+            for m in self.markers
+        ]
         return self._rebuilt(markers=markers, reference_height_mm=height_mm)
 
     def with_positions(self, positions: np.ndarray) -> MarkerSet:
@@ -156,7 +187,9 @@ class MarkerSet(_Strict):
         pos = np.asarray(positions, dtype=np.float64)
         if pos.shape != (self.n_markers, 3):
             raise ValueError(f"positions must have shape ({self.n_markers}, 3), got {pos.shape}")
-        markers = [m.model_copy(update={"tpose": tuple(map(float, p))}) for m, p in zip(self.markers, pos)]
+        markers = [
+            m.model_copy(update={"tpose": tuple(map(float, p))}) for m, p in zip(self.markers, pos)
+        ]
         return self._rebuilt(markers=markers)
 
     def _rebuilt(self, **update) -> MarkerSet:
@@ -213,7 +246,9 @@ class ReferenceGeometry(BaseModel):
     triangle_angles_deg: dict[tuple[str, str, str], tuple[float, float, float]]
 
     def distance(self, a: str, b: str) -> float:
-        return self.distances_mm[(a, b)] if (a, b) in self.distances_mm else self.distances_mm[(b, a)]
+        return (
+            self.distances_mm[(a, b)] if (a, b) in self.distances_mm else self.distances_mm[(b, a)]
+        )
 
 
 def reference_geometry(ms: MarkerSet, positions: np.ndarray | None = None) -> ReferenceGeometry:

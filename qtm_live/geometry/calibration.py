@@ -32,8 +32,14 @@ def synthetic_calibration(ms: MarkerSet, height_mm: float, rate: float = 100.0) 
     """Clean labelled range-of-motion trial of the synthetic swimmer at `height_mm` (cached per
     height in 10 mm steps: the trial is deterministic, so a cached one equals a fresh one)."""
     rec = _cached(ms.model_dump_json(), round(float(height_mm), -1), float(rate))
-    return Recording(labels=list(rec.labels), rate=rec.rate, positions=rec.positions.copy(),
-                     residuals=rec.residuals.copy(), first_frame=rec.first_frame, source=rec.source)
+    return Recording(
+        labels=list(rec.labels),
+        rate=rec.rate,
+        positions=rec.positions.copy(),
+        residuals=rec.residuals.copy(),
+        first_frame=rec.first_frame,
+        source=rec.source,
+    )
 
 
 @lru_cache(maxsize=8)
@@ -46,12 +52,25 @@ def _cached(ms_json: str, height_mm: float, rate: float) -> Recording:
     height = float(min(MAX_HEIGHT_MM, max(MIN_HEIGHT_MM, height_mm)))
     parts = []
     for k in range(N_SUBJECTS):
-        take = generate_take(acts, [SECONDS_PER_ACTION / N_SUBJECTS] * len(acts), SEED + k, height_mm=height,
-                             rate=rate, noise=NoiseConfig.off(), markerset=ms,
-                             subject_seed=SEED + k)
+        take = generate_take(
+            acts,
+            [SECONDS_PER_ACTION / N_SUBJECTS] * len(acts),
+            SEED + k,
+            height_mm=height,
+            rate=rate,
+            noise=NoiseConfig.off(),
+            markerset=ms,
+            subject_seed=SEED + k,
+        )
         parts.append(take.clean)
     first = parts[0]
     positions = np.concatenate([p.positions for p in parts])
     residuals = np.concatenate([p.residuals for p in parts])
-    return Recording(labels=list(first.labels), rate=first.rate, positions=positions, residuals=residuals,
-                     first_frame=first.first_frame, source=f"synthetic range of motion, {N_SUBJECTS} subjects")
+    return Recording(
+        labels=list(first.labels),
+        rate=first.rate,
+        positions=positions,
+        residuals=residuals,
+        first_frame=first.first_frame,
+        source=f"synthetic range of motion, {N_SUBJECTS} subjects",
+    )

@@ -18,18 +18,58 @@ from qtm_live.geometry.tolerances import ToleranceParams
 
 # (targets, {target: [(reference, rigid)]}) in chain order; pairs are solved jointly.
 LIVE_CHAIN: list[tuple[tuple[str, ...], dict[str, list[tuple[str, bool]]]]] = [
-    (("LSHO", "RSHO"), {"LSHO": [("SPINE", False), ("LWAIST", False), ("RWAIST", False)],
-                        "RSHO": [("SPINE", False), ("RWAIST", False), ("LWAIST", False)]}),
+    (
+        ("LSHO", "RSHO"),
+        {
+            "LSHO": [("SPINE", False), ("LWAIST", False), ("RWAIST", False)],
+            "RSHO": [("SPINE", False), ("RWAIST", False), ("LWAIST", False)],
+        },
+    ),
     (("CHST",), {"CHST": [("LSHO", False), ("RSHO", False), ("SPINE", False)]}),
-    (("STOM",), {"STOM": [("SPINE", False), ("CHST", False), ("LWAIST", False), ("RWAIST", False)]}),
-    (("LHIP", "RHIP"), {"LHIP": [("SPINE", False), ("LWAIST", False), ("RWAIST", False)],
-                        "RHIP": [("SPINE", False), ("RWAIST", False), ("LWAIST", False)]}),
-    (("LKNEE", "RKNEE"), {"LKNEE": [("LHIP", True), ("LWAIST", False)], "RKNEE": [("RHIP", True), ("RWAIST", False)]}),
-    (("LCALF", "RCALF"), {"LCALF": [("LKNEE", True), ("LHIP", False)], "RCALF": [("RKNEE", True), ("RHIP", False)]}),
-    (("LANKLE", "RANKLE"), {"LANKLE": [("LCALF", True), ("LKNEE", True)], "RANKLE": [("RCALF", True), ("RKNEE", True)]}),
-    (("LHEAD", "RHEAD"), {"LHEAD": [("LSHO", False), ("RSHO", False)], "RHEAD": [("RSHO", False), ("LSHO", False)]}),
-    (("LELBOW", "RELBOW"), {"LELBOW": [("LSHO", True), ("RSHO", False)], "RELBOW": [("RSHO", True), ("LSHO", False)]}),
-    (("LHAND", "RHAND"), {"LHAND": [("LELBOW", True), ("LSHO", False)], "RHAND": [("RELBOW", True), ("RSHO", False)]}),
+    (
+        ("STOM",),
+        {"STOM": [("SPINE", False), ("CHST", False), ("LWAIST", False), ("RWAIST", False)]},
+    ),
+    (
+        ("LHIP", "RHIP"),
+        {
+            "LHIP": [("SPINE", False), ("LWAIST", False), ("RWAIST", False)],
+            "RHIP": [("SPINE", False), ("RWAIST", False), ("LWAIST", False)],
+        },
+    ),
+    (
+        ("LKNEE", "RKNEE"),
+        {
+            "LKNEE": [("LHIP", True), ("LWAIST", False)],
+            "RKNEE": [("RHIP", True), ("RWAIST", False)],
+        },
+    ),
+    (
+        ("LCALF", "RCALF"),
+        {"LCALF": [("LKNEE", True), ("LHIP", False)], "RCALF": [("RKNEE", True), ("RHIP", False)]},
+    ),
+    (
+        ("LANKLE", "RANKLE"),
+        {
+            "LANKLE": [("LCALF", True), ("LKNEE", True)],
+            "RANKLE": [("RCALF", True), ("RKNEE", True)],
+        },
+    ),
+    (
+        ("LHEAD", "RHEAD"),
+        {"LHEAD": [("LSHO", False), ("RSHO", False)], "RHEAD": [("RSHO", False), ("LSHO", False)]},
+    ),
+    (
+        ("LELBOW", "RELBOW"),
+        {"LELBOW": [("LSHO", True), ("RSHO", False)], "RELBOW": [("RSHO", True), ("LSHO", False)]},
+    ),
+    (
+        ("LHAND", "RHAND"),
+        {
+            "LHAND": [("LELBOW", True), ("LSHO", False)],
+            "RHAND": [("RELBOW", True), ("RSHO", False)],
+        },
+    ),
 ]
 PELVIS = ("SPINE", "LWAIST", "RWAIST")
 
@@ -93,8 +133,13 @@ class FrameChain:
                 step.append(LiveTarget(ix[t], checks, mean, fixed if ref.thesis_floor else tol))
             self.steps.append(step)
 
-    def label(self, positions: np.ndarray, usable: np.ndarray, pelvis_points: list[int],
-              pelvis_positions: np.ndarray | None = None) -> np.ndarray:
+    def label(
+        self,
+        positions: np.ndarray,
+        usable: np.ndarray,
+        pelvis_points: list[int],
+        pelvis_positions: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Labels (n,) int16 for one frame given the pelvis point indices (-1 absent) and,
         for the absent ones, the pelvis stage's carried positions (3, 3); without the whole
         pelvis nothing else can be placed."""

@@ -177,6 +177,7 @@ def find_triangles(
         spine = np.argmax(ang_mean, axis=1)
     else:
         spine = np.argmin(fit, axis=1)
+
     def _passing(spine: np.ndarray) -> list[Triangle]:
         """The triangles that pass with `spine` (T,) as the spine vertex of each."""
         t = np.arange(len(A))

@@ -137,7 +137,6 @@ class PelvisStage(Stage):
         self.tol = base.scaled(self.ref)
         calibrated = self.context.calibration is not None
         size_range = (0.85, 1.15)  # a 1.5 m to a 2.0 m swimmer: the thesis's subjects
-        template_gate, template_cap = p.template_gate_mm, p.template_cap_mm
         patient_extra = 0.0
         if not calibrated and p.from_variation:
             spread = spread_for(self.context.markerset)
@@ -172,8 +171,8 @@ class PelvisStage(Stage):
             max_speed_mm_s=p.max_speed_mm_s,
             rate=rate,
             reacquire_mm=p.reacquire_mm,
-            template_cap_mm=template_cap,
-            template_gate_mm=template_gate,
+            template_cap_mm=p.template_cap_mm,
+            template_gate_mm=p.template_gate_mm,
             completion_gate_mm=p.template_gate_mm,
             patience_frames=round(p.patience_s * rate) if patient_extra else 0,
             patient_gate_extra_mm=patient_extra,

@@ -49,13 +49,21 @@ REFERENCE_HEIGHT_MM = 1750.0
 
 # Long axis of each segment in the T-pose (for marker surface normals).
 _AXIS = {
-    "pelvis": (0, 0, 1), "thorax": (0, 0, 1), "head": (0, 0, 1),
-    "left_upper_arm": (0, 1, 0), "right_upper_arm": (0, 1, 0),
-    "left_forearm": (0, 1, 0), "right_forearm": (0, 1, 0),
-    "left_hand": (0, 1, 0), "right_hand": (0, 1, 0),
-    "left_thigh": (0, 0, 1), "right_thigh": (0, 0, 1),
-    "left_shank": (0, 0, 1), "right_shank": (0, 0, 1),
-    "left_foot": (1, 0, 0), "right_foot": (1, 0, 0),
+    "pelvis": (0, 0, 1),
+    "thorax": (0, 0, 1),
+    "head": (0, 0, 1),
+    "left_upper_arm": (0, 1, 0),
+    "right_upper_arm": (0, 1, 0),
+    "left_forearm": (0, 1, 0),
+    "right_forearm": (0, 1, 0),
+    "left_hand": (0, 1, 0),
+    "right_hand": (0, 1, 0),
+    "left_thigh": (0, 0, 1),
+    "right_thigh": (0, 0, 1),
+    "left_shank": (0, 0, 1),
+    "right_shank": (0, 0, 1),
+    "left_foot": (1, 0, 0),
+    "right_foot": (1, 0, 0),
 }
 # Points that stand for the body's extremities (floor contact, pool bounds): heel and toe.
 _FOOT_POINTS = {"heel": (-50.0, 0.0, -72.0), "toe": (150.0, 0.0, -68.0)}  # from the ankle joint
@@ -110,7 +118,9 @@ def ankle(plantar) -> np.ndarray:
 
 def trunk(flex=0.0, lateral=0.0, twist=0.0) -> np.ndarray:
     """Spine or neck: flex forward (+), lateral bend (+ to the right), axial twist (+ to the left)."""
-    flex, lateral, twist = np.broadcast_arrays(*(np.asarray(v, float) for v in (flex, lateral, twist)))
+    flex, lateral, twist = np.broadcast_arrays(
+        *(np.asarray(v, float) for v in (flex, lateral, twist))
+    )
     return np.stack([lateral, flex, twist], axis=-1)
 
 
@@ -126,12 +136,12 @@ class Body:
     """A swimmer of one stature: segment tree, joint centres, markers on segments."""
 
     markerset: MarkerSet
-    joints: np.ndarray          # (segments, 3) T-pose joint centres, mm
-    parents: np.ndarray         # (segments,) parent index, -1 for the root
+    joints: np.ndarray  # (segments, 3) T-pose joint centres, mm
+    parents: np.ndarray  # (segments,) parent index, -1 for the root
     marker_segment: np.ndarray  # (markers,) segment index of each marker
-    marker_offset: np.ndarray   # (markers, 3) T-pose offset from the segment's joint
-    marker_normal: np.ndarray   # (markers, 3) outward surface normal in the T-pose
-    foot_offset: np.ndarray     # (2 feet, 2 points, 3) heel and toe offsets from the ankle
+    marker_offset: np.ndarray  # (markers, 3) T-pose offset from the segment's joint
+    marker_normal: np.ndarray  # (markers, 3) outward surface normal in the T-pose
+    foot_offset: np.ndarray  # (2 feet, 2 points, 3) heel and toe offsets from the ankle
     subject: Subject | None = None
     soft_amplitude: np.ndarray | None = None  # (markers,) soft-tissue mm per radian of the joint
     soft_direction: np.ndarray | None = None  # (markers, 3) its direction in the segment
@@ -185,7 +195,9 @@ class Body:
         out = []
         for k, seg in enumerate(("left_foot", "right_foot")):
             s = SEG_INDEX[seg]
-            out.append(org[:, s, None, :] + np.einsum("fij,pj->fpi", rot[:, s], self.foot_offset[k]))
+            out.append(
+                org[:, s, None, :] + np.einsum("fij,pj->fpi", rot[:, s], self.foot_offset[k])
+            )
         return np.concatenate(out, axis=1)
 
 
@@ -264,5 +276,15 @@ def build_body(
     if subject.standoff_mm is not None:
         offset += subject.standoff_mm[:, None] * normals
     foot = foot * subject.length("left_foot")
-    return Body(ms, joints, parents, seg_idx_a, offset, normals, foot, subject,
-                subject.soft_tissue_mm, subject.soft_direction)
+    return Body(
+        ms,
+        joints,
+        parents,
+        seg_idx_a,
+        offset,
+        normals,
+        foot,
+        subject,
+        subject.soft_tissue_mm,
+        subject.soft_direction,
+    )

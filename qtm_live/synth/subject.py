@@ -171,7 +171,9 @@ def draw_subject(
     for i, rng_mm in enumerate(standoff_mm or []):
         if rng_mm is not None:
             stand[i] = rng.uniform(*rng_mm)
-    return Subject(height, int(seed), scale, pelvis_w, shoulder_w, girth, shift, amp, direction, stand)
+    return Subject(
+        height, int(seed), scale, pelvis_w, shoulder_w, girth, shift, amp, direction, stand
+    )
 
 
 def check_height(height_mm: float) -> None:

@@ -57,13 +57,21 @@ def _streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     return np.random.default_rng(motion_ss), np.random.default_rng(noise_ss)
 
 
-def take_from_markers(markers: np.ndarray, rate: float, labels: list[str], rng: np.random.Generator,
-                      noise: NoiseConfig | None, normals: np.ndarray | None = None,
-                      source: str = "synth") -> tuple[SynthTake, NoiseResult]:
+def take_from_markers(
+    markers: np.ndarray,
+    rate: float,
+    labels: list[str],
+    rng: np.random.Generator,
+    noise: NoiseConfig | None,
+    normals: np.ndarray | None = None,
+    source: str = "synth",
+) -> tuple[SynthTake, NoiseResult]:
     """Noise + export for clean labelled positions (shared by synthesis and corruption)."""
     noise = noise or NoiseConfig()
     result = apply_noise(markers, rate, labels, rng, noise, normals)
-    raw, truth = raw_recording(result.tracks, markers.shape[0], rate, labels, rng, noise.shuffle, source)
+    raw, truth = raw_recording(
+        result.tracks, markers.shape[0], rate, labels, rng, noise.shuffle, source
+    )
     clean = clean_recording(markers, rate, labels, result.dropped, source)
     ordered = _tracks_in_file_order(result.tracks, truth, raw)
     take = SynthTake(raw, clean, truth, ordered, [labels[j] for j in result.dropped])
@@ -96,14 +104,30 @@ def generate_take(
     ms = markerset if markerset is not None else load_markerset()
     motion_rng, noise_rng = _streams(seed)
     subject = None if subject_seed is None else subject_for(ms, subject_seed, height_mm)
-    motion = generate_motion(actions, seconds, seed, height_mm=height_mm, rate=rate,
-                             stroke_rate=stroke_rate, speed=speed, markerset=ms, rng=motion_rng,
-                             subject=subject)
-    take, _ = take_from_markers(motion.markers, rate, motion.labels, noise_rng, noise, motion.normals)
+    motion = generate_motion(
+        actions,
+        seconds,
+        seed,
+        height_mm=height_mm,
+        rate=rate,
+        stroke_rate=stroke_rate,
+        speed=speed,
+        markerset=ms,
+        rng=motion_rng,
+        subject=subject,
+    )
+    take, _ = take_from_markers(
+        motion.markers, rate, motion.labels, noise_rng, noise, motion.normals
+    )
     take.motion = motion
-    take.info = {"actions": [s[0] for s in motion.segments], "segments": motion.segments,
-                 "seed": int(seed), "height_mm": float(height_mm), "subject_seed": subject_seed,
-                 "subject": motion.body.subject.describe() if motion.body.subject else None}
+    take.info = {
+        "actions": [s[0] for s in motion.segments],
+        "segments": motion.segments,
+        "seed": int(seed),
+        "height_mm": float(height_mm),
+        "subject_seed": subject_seed,
+        "subject": motion.body.subject.describe() if motion.body.subject else None,
+    }
     return take
 
 
@@ -115,5 +139,12 @@ def subject_for(ms: MarkerSet, subject_seed: int, height_mm: float | None = None
     default = DEFAULT_VARIATION.placement_sd_mm
     sd = np.array([default if m.placement_sd_mm is None else m.placement_sd_mm for m in ms.markers])
     pelvis = np.array([m.segment == "pelvis" for m in ms.markers])
-    return draw_subject(subject_seed, ms.n_markers, height_mm, thigh_markers=thigh, placement_sd_mm=sd,
-                        pelvis_markers=pelvis, standoff_mm=[m.standoff_mm for m in ms.markers])
+    return draw_subject(
+        subject_seed,
+        ms.n_markers,
+        height_mm,
+        thigh_markers=thigh,
+        placement_sd_mm=sd,
+        pelvis_markers=pelvis,
+        standoff_mm=[m.standoff_mm for m in ms.markers],
+    )
