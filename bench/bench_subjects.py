@@ -58,11 +58,18 @@ def real_takes(ms):
     yield "isb_200hz", isb_to_swimmer(read_c3d(C3D / "qualisys_isb_200hz.c3d"), ms)
 
 
+# Stage parameter overrides from --stage-param (stage.key=value), for trying a setting.
+OVERRIDES: dict[str, dict[str, float]] = {}
+
+
 def label_pipeline(ms, rate, ckpt) -> Pipeline:
     """What `qtm-live label` runs: configs/pipeline.yaml whole, the after-publish stages (the
     geometry's votes for `fuse`, the self-calibration) included, no calibration given."""
     ctx = StageContext(markerset=ms, rate=rate, extras={"checkpoint": ckpt})
-    return Pipeline.from_config(load_pipeline_config(), ctx)
+    cfg = load_pipeline_config()
+    for entry in cfg.stages:
+        entry.params.update(OVERRIDES.get(entry.stage, {}))
+    return Pipeline.from_config(cfg, ctx)
 
 
 def clean_scores(raw, truth, ms):
@@ -111,7 +118,18 @@ def main() -> int:
         "--markersets", default="swimmer21,pig21", help="held-out subjects for these sets"
     )
     ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument(
+        "--stage-param",
+        action="append",
+        default=[],
+        metavar="STAGE.KEY=VALUE",
+        help="override a stage parameter of configs/pipeline.yaml (e.g. pelvis.min_common_s=0.05)",
+    )
     args = ap.parse_args()
+    for item in args.stage_param:
+        key, _, value = item.partition("=")
+        stage, _, name = key.partition(".")
+        OVERRIDES.setdefault(stage, {})[name] = float(value)
     torch.set_num_threads(1)
     from qtm_live.synth.corrupt import corrupt_recording
     from qtm_live.synth.sets import HELDOUT_SUBJECTS_SET, upper_noise

@@ -67,6 +67,18 @@ class Marker(_Strict):
     # A marker some labs mount on a wand or a raised base: how far off the skin it may stand
     # (mm, low-high, drawn per subject along the skin's outward normal). None: on the skin.
     standoff_mm: tuple[float, float] | None = None
+    # A marker whose height on its segment differs by lab (Plug-in Gait's tibia marker: mid
+    # shank or its lower third, left and right often at different heights): how far along the
+    # segment's long axis it may sit from the T-pose position (mm at the marker set's stature,
+    # low-high, drawn per subject and side; positive: farther from the segment's joint).
+    along_mm: tuple[float, float] | None = None
+
+    @field_validator("along_mm")
+    @classmethod
+    def _along_range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not -200 <= v[0] <= v[1] <= 200:
+            raise ValueError(f"along_mm: need -200 <= low <= high <= 200, got {v}")
+        return v
 
     @field_validator("standoff_mm")
     @classmethod

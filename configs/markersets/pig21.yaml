@@ -7,8 +7,9 @@
 #                  either, 100-150 mm apart: placed between them, with a wider placement
 #                  spread; THAP may sit on a short wand, 0-60 mm)
 #   LKNEE/RKNEE    LKNE/RKNE: lateral femoral epicondyle
-#   LCALF/RCALF    LTIB/RTIB: lateral shank, about half way down, on the skin or on a wand
-#                  (0-80 mm off the skin; height and side vary by lab: wider placement)
+#   LCALF/RCALF    LTIB/RTIB: lateral shank, half way down to its lower third, on the skin or
+#                  on a wand (0-80 mm off the skin; height and side vary by lab: wider
+#                  placement, and along_mm: 40 mm above to 110 mm below mid-shank, per side)
 #   LANKLE/RANKLE  LANK/RANK: lateral malleolus
 #   LHEAD/RHEAD    LFHD/RFHD: front head, either side of the forehead (about 80 mm apart)
 #   LSHO/RSHO      LSHO/RSHO: acromio-clavicular joint
@@ -51,8 +52,8 @@ markers:
   - {name: RHIP,   segment: right_thigh,     side: right,  color: "#4ac89a", tpose: [10, -160, 830], placement_sd_mm: 30, standoff_mm: [0, 60]}
   - {name: LKNEE,  segment: left_thigh,      side: left,   color: "#e8b04a", tpose: [0, 140, 498]}
   - {name: RKNEE,  segment: right_thigh,     side: right,  color: "#4ac8ba", tpose: [0, -140, 498]}
-  - {name: LCALF,  segment: left_shank,      side: left,   color: "#e8c84a", tpose: [10, 135, 300], placement_sd_mm: 25, standoff_mm: [0, 80]}
-  - {name: RCALF,  segment: right_shank,     side: right,  color: "#4abac8", tpose: [10, -135, 300], placement_sd_mm: 25, standoff_mm: [0, 80]}
+  - {name: LCALF,  segment: left_shank,      side: left,   color: "#e8c84a", tpose: [10, 135, 300], placement_sd_mm: 25, standoff_mm: [0, 80], along_mm: [-40, 110]}
+  - {name: RCALF,  segment: right_shank,     side: right,  color: "#4abac8", tpose: [10, -135, 300], placement_sd_mm: 25, standoff_mm: [0, 80], along_mm: [-40, 110]}
   - {name: LANKLE, segment: left_shank,      side: left,   color: "#d8d84a", tpose: [-10, 135, 72]}
   - {name: RANKLE, segment: right_shank,     side: right,  color: "#4a9ac8", tpose: [-10, -135, 72]}
   - {name: LELBOW, segment: left_upper_arm,  side: left,   color: "#c8604a", tpose: [-15, 510, 1440]}

@@ -275,6 +275,12 @@ def build_body(
         offset += np.einsum("mk,mkj->mj", subject.placement_mm, _tangents(normals, axes))
     if subject.standoff_mm is not None:
         offset += subject.standoff_mm[:, None] * normals
+    if subject.along_mm is not None:
+        axes = np.array([_AXIS[SEGMENTS[s]] for s in seg_idx_a], float)
+        # Away from the segment's joint: the side of the axis the marker already sits on.
+        away = np.where(np.einsum("mj,mj->m", offset, axes) < 0, -1.0, 1.0)[:, None] * axes
+        length = np.array([subject.length(SEGMENTS[s]) for s in seg_idx_a])
+        offset += (subject.along_mm * k * length)[:, None] * away
     foot = foot * subject.length("left_foot")
     return Body(
         ms,

@@ -24,7 +24,12 @@ ranges (each drawn independently per subject; normal draws are clipped at the st
   crest: 5-15 mm between examiners, Della Croce 1999): SD 8 mm, clipped at 20 mm. A marker
   set may widen a marker's spread (`placement_sd_mm` in its YAML) where labs disagree on it,
   and give a marker a wand (`standoff_mm: [low, high]`: Plug-in Gait's thigh and tibia
-  markers are often on 50-100 mm wands; Davis et al. 1991).
+  markers are often on 50-100 mm wands; Davis et al. 1991), and let a marker's height on its
+  segment range over what labs do (`along_mm: [low, high]`, drawn uniformly per subject and
+  side: the Plug-in Gait tibia marker is placed "over the lower third of the shank" by the
+  Vicon Plug-in Gait reference guide, half way down by others, and left and right at
+  different heights by labs whose auto-labelling needs the asymmetry; the ISB take in
+  ../shared has its right tibia wand at 68 % of the shank, its left at 47 %).
 - **Soft-tissue motion** that follows the joint angles: each marker moves by
   `amplitude * (R_joint - I) @ direction` in its segment's frame, amplitude up to 6 mm per
   radian of the segment's rotation against its parent (skin-marker artefacts of a few mm on the
@@ -86,6 +91,7 @@ class Subject:
     soft_tissue_mm: np.ndarray | None = None  # (markers,) amplitude per radian
     soft_direction: np.ndarray | None = None  # (markers, 3) unit directions in the segment
     standoff_mm: np.ndarray | None = None  # (markers,) off the skin along its normal (wands)
+    along_mm: np.ndarray | None = None  # (markers,) along the segment, away from its joint
 
     @classmethod
     def nominal(cls, height_mm: float) -> Subject:
@@ -122,13 +128,15 @@ def draw_subject(
     placement_sd_mm: np.ndarray | None = None,
     pelvis_markers: np.ndarray | None = None,
     standoff_mm: list[tuple[float, float] | None] | None = None,
+    along_mm: list[tuple[float, float] | None] | None = None,
 ) -> Subject:
     """The subject of `seed` (stature drawn from the range unless `height_mm` is given).
 
     `thigh_markers` (bool, per marker) gets the larger soft-tissue amplitude;
     `placement_sd_mm` (per marker) replaces the variation's placement SD where a marker set
     says its labs place a marker less consistently (the clip stays at 2.5 SDs); `standoff_mm`
-    (per marker, a low-high range or None) lifts a wand-mounted marker off the skin."""
+    (per marker, a low-high range or None) lifts a wand-mounted marker off the skin; `along_mm`
+    (the same) moves a marker along its segment (mm at the marker set's stature)."""
     rng = np.random.default_rng([int(seed), 0x5B1EC7])
     lo, hi = variation.height_range_mm
     height = float(rng.uniform(lo, hi))  # drawn always, so the other draws do not depend on it
@@ -171,8 +179,12 @@ def draw_subject(
     for i, rng_mm in enumerate(standoff_mm or []):
         if rng_mm is not None:
             stand[i] = rng.uniform(*rng_mm)
+    along = np.zeros(n_markers)
+    for i, rng_mm in enumerate(along_mm or []):
+        if rng_mm is not None:
+            along[i] = rng.uniform(*rng_mm)
     return Subject(
-        height, int(seed), scale, pelvis_w, shoulder_w, girth, shift, amp, direction, stand
+        height, int(seed), scale, pelvis_w, shoulder_w, girth, shift, amp, direction, stand, along
     )
 
 

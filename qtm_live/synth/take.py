@@ -147,4 +147,5 @@ def subject_for(ms: MarkerSet, subject_seed: int, height_mm: float | None = None
         placement_sd_mm=sd,
         pelvis_markers=pelvis,
         standoff_mm=[m.standoff_mm for m in ms.markers],
+        along_mm=[m.along_mm for m in ms.markers],
     )

@@ -16,6 +16,7 @@ from qtm_live.synth.subject import (
     draw_subject,
 )
 from qtm_live.synth.take import generate_take, subject_for
+from tests.conftest import ROOT
 
 MS = load_markerset()
 
@@ -148,3 +149,24 @@ def test_a_take_of_a_varied_subject_differs_from_the_nominal_body():
     assert b.info["subject_seed"] == 8 and "subject 8" in b.info["subject"]
     d = np.nanmax(np.abs(a.clean.positions - b.clean.positions))
     assert d > 10.0
+
+
+def test_a_marker_with_an_along_range_moves_along_its_segment_within_it():
+    """pig21's tibia markers (`along_mm: [-40, 110]`): their height on the shank differs
+    per subject and side, within the range scaled to the stature; the knee marker does not."""
+    pig = load_markerset(ROOT / "configs" / "markersets" / "pig21.yaml")
+    lo, hi = pig.markers[pig.index["LCALF"]].along_mm
+    knee_i, calf_i, ankle_i = (pig.index[n] for n in ("LKNEE", "LCALF", "LANKLE"))
+    shares, left_right = [], []
+    for seed in range(60):
+        s = subject_for(pig, seed)
+        assert lo <= s.along_mm[calf_i] <= hi and s.along_mm[knee_i] == 0.0
+        left_right.append(s.along_mm[calf_i] - s.along_mm[pig.index["RCALF"]])
+        body = build_body(pig, subject=s)
+        pos = body.joints[body.marker_segment] + body.marker_offset
+        shank = pos[ankle_i] - pos[knee_i]
+        share = np.dot(pos[calf_i] - pos[knee_i], shank) / np.dot(shank, shank)
+        shares.append(share)
+    # from about the middle of the shank to its lower third, as labs place it
+    assert 0.25 < min(shares) < 0.45 and 0.62 < max(shares) < 0.85
+    assert np.max(np.abs(left_right)) > 60.0  # left and right drawn independently
