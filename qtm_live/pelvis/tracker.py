@@ -112,6 +112,10 @@ class TrackerConfig:
     challenge_above_mm: float
     challenge_ratio: float
     challenge_gain_mm: float
+    # Body sizes to try against a new pelvis, relative to its triangle's size: without a
+    # calibration the pelvis width says the body's size only to within the subjects' spread
+    # (a narrow pelvis on a tall body), so the template is fitted at each and the best kept.
+    template_size_ratios: tuple[float, ...] = (1.0,)
 
 
 class _AxisVerdict:
@@ -171,6 +175,7 @@ class PelvisTracker:
         self.last_full_t = -(10**9)
         self.bad_template = 0
         self.size = 1.0
+        self.body_ratio = 1.0  # the body template's size against the pelvis triangle's
         self.lengths: np.ndarray | None = None  # the tracked triangle's own side lengths
         self.probation = np.zeros(3, np.int64)  # frames a re-acquired point has been on probation
         self.banned: dict[int, int] = {}  # keys shown not to be pelvis markers, until frame
@@ -200,6 +205,7 @@ class PelvisTracker:
         self._ref_lengths = (ref.d_spine_left, ref.d_spine_right, ref.d_waists)
         if cfg.size_range == (1.0, 1.0):
             self.size = 1.0
+            self.body_ratio = 1.0
 
     # -- helpers --------------------------------------------------------------------------
     def _dt(self) -> float:
@@ -435,11 +441,18 @@ class PelvisTracker:
         return int(self._keys_now[p])
 
     def _body_fit(
-        self, pos: np.ndarray, idx: list[int], size: float, gate_mm: float | None = None
+        self,
+        pos: np.ndarray,
+        idx: list[int],
+        size: float,
+        gate_mm: float | None = None,
+        ratio: float | None = None,
     ) -> tuple[bool, float, float, float]:
         """Whether (spine, waist 1, waist 2) at these frame indices fits a body: the template gate
         and the STOM decoy test. Returns (ok, side evidence mm, template score, decoy margin);
-        the hypotheses' body axes are kept in `_fit_axes` for the travel evidence."""
+        the hypotheses' body axes are kept in `_fit_axes` for the travel evidence. The body is
+        `ratio` (default: the tracked subject's) times the triangle's `size`."""
+        size = size * (self.body_ratio if ratio is None else ratio)
         s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
         cap = self.cfg.template_cap_mm * self.ref.scale * size
         delta, score, decoy, self._fit_axes = side.body_fit(
@@ -478,17 +491,34 @@ class PelvisTracker:
         axis_ok: _AxisVerdict | bool,
         fast: bool = False,
         gate_mm: float | None = None,
+        ratio: float | None = None,
     ) -> tuple[bool, float, float]:
         """The body test of a candidate: the template gate and decoy test, and the majority-axis
         verdict, which a body template fitting closely overrides (the thesis's axis rules assume
         its actions: arms overhead in a glide shift the centroid past 14.5 cm). A fast candidate
         (short history) must also fit the body template closely: its rigidity is barely tested."""
-        ok, delta, score, _ = self._body_fit(pos, idx, size, gate_mm)
+        ok, delta, score, _ = self._body_fit(pos, idx, size, gate_mm, ratio)
+        body = size * (self.body_ratio if ratio is None else ratio)
         if ok and not bool(axis_ok):
-            ok = score <= self.cfg.template_strong_mm * self.ref.scale * size
+            ok = score <= self.cfg.template_strong_mm * self.ref.scale * body
         if ok and fast:  # the majority axis must agree too: no template override
-            ok = bool(axis_ok) and score <= self.cfg.fast_template_mm * self.ref.scale * size
+            ok = bool(axis_ok) and score <= self.cfg.fast_template_mm * self.ref.scale * body
         return ok, delta, score
+
+    def _fits_any_body(
+        self, pos: np.ndarray, idx: list[int], tri: Triangle, axis_ok, gate_mm: float | None
+    ) -> tuple[bool, float, float, float]:
+        """`_fits` of a new candidate at the body size that fits it best among
+        `template_size_ratios`: (ok, side evidence, template score, ratio)."""
+        best: tuple[bool, float, float, float] | None = None
+        for ratio in self.cfg.template_size_ratios:
+            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast, gate_mm, ratio)
+            # Scores compare at the triangle's size: a smaller body's distances are smaller.
+            norm = score / ratio
+            if best is None or (ok, -norm) > (best[0], -best[2] / best[3]):
+                best = (ok, delta, score, ratio)
+        assert best is not None
+        return best
 
     def _search(self, slots, pos, keys, points, measured, labels, label_index) -> list[int]:
         tris = self._candidates(slots)
@@ -538,13 +568,14 @@ class PelvisTracker:
         scores: list[tuple[float, frozenset]] = []
         for tri, axis_ok in tris[: self.cfg.start_candidates]:
             idx = [slot_to_idx[s] for s in tri.slots]
-            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast, wide)
-            scores.append((score, frozenset(idx)))
+            ok, delta, score, ratio = self._fits_any_body(pos, idx, tri, axis_ok, wide)
+            body = tri.size * ratio
+            scores.append((score / ratio, frozenset(idx)))
             if not ok:
                 continue  # no body around it, or the apex is more likely STOM than SPINE
-            total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale * tri.size)
-            entry = (total, idx, delta, tri.size, score)
-            within_gate = score <= self.cfg.template_gate_mm * self.ref.scale * tri.size
+            total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale * body)
+            entry = (total, idx, delta, (tri.size, ratio), score / ratio)
+            within_gate = score <= self.cfg.template_gate_mm * self.ref.scale * body
             if within_gate and (best is None or total < best[0]):
                 best = entry
             if best_wide is None or total < best_wide[0]:
@@ -559,7 +590,7 @@ class PelvisTracker:
         if self.cfg.clear_winner_mm > 0:
             mine = frozenset(best_wide[1])
             runner_up = min((s for s, pts in scores if pts != mine), default=np.inf)
-            margin = self.cfg.clear_winner_mm * self.ref.scale * best_wide[3]
+            margin = self.cfg.clear_winner_mm * self.ref.scale * best_wide[3][0]
             if runner_up - best_wide[4] >= margin:
                 return best_wide[:4]
         return None
@@ -577,7 +608,7 @@ class PelvisTracker:
         else:
             now_pos = pos
         _, _, score_now, _ = self._body_fit(now_pos, now, self.size)
-        if score_now <= self.cfg.challenge_above_mm * self.ref.scale * self.size:
+        if score_now <= self.cfg.challenge_above_mm * self.ref.scale * self.size * self.body_ratio:
             return points
         slot_to_idx = {int(s): i for i, s in enumerate(slots.tolist()) if s >= 0}
         best = None
@@ -585,13 +616,15 @@ class PelvisTracker:
             idx = [slot_to_idx[s] for s in tri.slots]
             if len(set(idx) & {p for p in points if p >= 0}) >= 2:
                 continue  # the same triangle, or a completion of it: not a rival
-            ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast)
+            ok, delta, score, ratio = self._fits_any_body(pos, idx, tri, axis_ok, None)
+            # Both scores at their triangle's size (the tracked body's ratio, the rival's own).
+            score, now = score / ratio, score_now / self.body_ratio
             better = (
-                score < self.cfg.challenge_ratio * score_now
-                and score_now - score > self.cfg.challenge_gain_mm * self.ref.scale
+                score < self.cfg.challenge_ratio * now
+                and now - score > self.cfg.challenge_gain_mm * self.ref.scale
             )
             if ok and better and (best is None or score < best[0]):
-                best = (score, idx, delta, tri.size)
+                best = (score, idx, delta, (tri.size, ratio))
         if best is None:
             return points
         self.last_full = None  # the old triangle's positions say nothing of the new one's sides
@@ -599,8 +632,9 @@ class PelvisTracker:
         return self._start(best, pos, keys, labels, label_index)
 
     def _start(self, best, pos, keys, labels, label_index) -> list[int]:
-        """A new identity from `best` = (rank, frame indices, side evidence, size)."""
-        _, idx, delta, self.size = best
+        """A new identity from `best` = (rank, frame indices, side evidence, (pelvis size,
+        body ratio))."""
+        _, idx, delta, (self.size, self.body_ratio) = best
         s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
         value = delta / self.cfg.template_scale_mm
         source = "template"
@@ -659,7 +693,7 @@ class PelvisTracker:
             self._drop(SPINE)
             self.seen_t[SPINE] = self.t - 1
             return
-        if score > self.cfg.template_gate_mm * self.ref.scale * self.size * 1.25:
+        if score > self.cfg.template_gate_mm * self.ref.scale * self.size * self.body_ratio * 1.25:
             self.bad_template += 1
             if self.bad_template * self.cfg.side_every > self.cfg.coast_frames:
                 self.has_identity = False

@@ -10,6 +10,8 @@ for many such subjects and the spread of what the detector compares is measured:
   set's, and how unequal the two spine-waist sides and the two waist angles are (isosceles);
 - how far the body template (hips, trunk, head in the pelvis body frame) is from the marker
   set's, mean over the template markers, at the marker set's size;
+- the body's size (stature) against the pelvis triangle's: a narrow pelvis on a tall body
+  (`body_ratio_range`, the body sizes the detector tries its template at);
 - how far the pelvis lines are from perpendicular to the trunk (the majority-axis criteria of
   thesis algorithm 5: the spine-to-waist-midpoint line and the waist line against the axis,
   here the pelvis-to-head axis of the standing body), beyond the marker set's own angle: a
@@ -49,6 +51,18 @@ class PelvisSpread:
     sww_deg: float  # spine-to-waist line's deviation from perpendicular, beyond the set's own
     ww_deg: float  # waist line's deviation from perpendicular, beyond the set's own
     n_subjects: int
+    body_ratio_range: tuple[float, float] = (1.0, 1.0)  # stature over pelvis size, both scaled
+
+    def template_size_ratios(self, step: float = 0.05) -> tuple[float, ...]:
+        """Body sizes (against the pelvis triangle's) a search fits the template at: 1, and
+        where the range reaches past `step` either side, points within `step` of its ends."""
+        lo, hi = self.body_ratio_range
+        out = [1.0]
+        if lo < 1.0 - step:
+            out.append(lo * (1.0 + step))
+        if hi > 1.0 + step:
+            out.append(hi / (1.0 + step))
+        return tuple(out)
 
     def widen(self, tol: Tolerances) -> Tolerances:
         """Thesis tolerances widened to cover the subjects (never narrower than the thesis)."""
@@ -114,7 +128,7 @@ def measure_spread(
 ) -> PelvisSpread:
     """The spread of the pelvis and body template over `n` subjects of the variation model."""
     ref = reference_from_markerset(ms)
-    pos, _ = _subject_tposes(ms, n, seed)
+    pos, heights = _subject_tposes(ms, n, seed)
     i = ms.index
     s, lw, rw = (pos[:, i[name]] for name in PELVIS)
     d_sl = np.linalg.norm(s - lw, axis=-1)
@@ -143,6 +157,7 @@ def measure_spread(
     template = np.mean(np.linalg.norm(local - ref.template[None], axis=-1), axis=1)
     q = lambda v: float(np.quantile(v, coverage))
     lo, hi = np.quantile(size, [1 - coverage, coverage])
+    ratio = heights / ms.reference_height_mm / size
     sww, ww = _pelvis_line_deviations(pos, ms)
     sww_0, ww_0 = _pelvis_line_deviations(_nominal_tpose(ms)[None], ms)
     return PelvisSpread(
@@ -156,6 +171,7 @@ def measure_spread(
         sww_deg=max(0.0, q(sww) - float(sww_0[0])),
         ww_deg=max(0.0, q(ww) - float(ww_0[0])),
         n_subjects=n,
+        body_ratio_range=(float(np.quantile(ratio, 1 - coverage)), q(ratio)),
     )
 
 

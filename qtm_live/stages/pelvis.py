@@ -34,9 +34,12 @@ from qtm_live.stages.base import Stage, StageContext, StageParams, register_stag
 
 
 class PelvisParams(StageParams):
-    # Sliding window (seconds): rigidity is judged over it; a triangle needs min_common_s together.
+    # Sliding window (seconds): rigidity is judged over it; a triangle needs min_common_s together
+    # (at least 3 frames). 0.1 s lost the first 10-20 frames of every take: the body template
+    # gate, not a long rigidity history, is what rejects noise triangles (bench_pelvis: no
+    # false pelvis frame on the held-out subjects of either marker set at 0.02 s or 0.1 s).
     window_s: float = Field(0.2, gt=0)
-    min_common_s: float = Field(0.1, gt=0)
+    min_common_s: float = Field(0.02, gt=0)
     # Thesis tolerances (table 4-1 / 4-2 / 4-12), mm and degrees, for the marker-set-sized subject.
     sd_distance_mm: float = Field(5.0, gt=0)
     side_mm: float = Field(24.0, gt=0)
@@ -238,6 +241,7 @@ def tracker_config(
         challenge_above_mm=p.challenge_above_mm,
         challenge_ratio=p.challenge_ratio,
         challenge_gain_mm=p.challenge_gain_mm,
+        template_size_ratios=(1.0,) if spread is None else spread.template_size_ratios(),
     )
 
 
