@@ -1,9 +1,10 @@
 """Compiled kernels (numba, cached on disk) for the per-frame numeric work on small arrays.
 
 A frame has tens of points; at that size numpy's per-call overhead, not the arithmetic, is
-the cost, so these are plain loops compiled once. Each kernel does the same float32
-operations, in the same order, as the numpy code it replaced, and its test compares the
-two bit for bit (tests/kernels/). Transcendental functions (tanh, log, exp) stay numpy
+the cost, so these are plain loops compiled once. A kernel that replaced numpy code does
+its float32 operations in the same order, and its test compares the two bit for bit
+(tests/kernels/); the triangle frame (triangle.py) is tested against numbers worked out by
+hand (tests/test_triangle_frame.py). Transcendental functions (tanh, log, exp) stay numpy
 ufuncs over whole arrays (numba's libm versions differ from numpy's in the last bit), except
 in the LSTM cell, whose tanh is a vectorised rational approximation (kernels/lstm.py: the
 outputs match torch's LSTM to 1e-5, and the labels of the comparison takes are unchanged).
@@ -20,6 +21,7 @@ from qtm_live.kernels.geometry import chain_labels
 from qtm_live.kernels.kinematics import kinematics_update
 from qtm_live.kernels.lstm import lstm_cell, tanh32
 from qtm_live.kernels.rigid import pair_screen
+from qtm_live.kernels.triangle import triangle_axes, world_to_frame
 
 __all__ = [
     "assignment_gains",
@@ -30,13 +32,15 @@ __all__ = [
     "lstm_cell",
     "pair_screen",
     "tanh32",
+    "triangle_axes",
     "warm_up",
+    "world_to_frame",
 ]
 
 
 def warm_up() -> None:
     """Compile or load every kernel now (each on tiny inputs of its real types)."""
-    from qtm_live.kernels import evidence, features, geometry, kinematics, lstm, rigid
+    from qtm_live.kernels import evidence, features, geometry, kinematics, lstm, rigid, triangle
 
     evidence.warm_up()
     features.warm_up()
@@ -44,3 +48,4 @@ def warm_up() -> None:
     kinematics.warm_up()
     lstm.warm_up()
     rigid.warm_up()
+    triangle.warm_up()
