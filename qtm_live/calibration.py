@@ -1,7 +1,7 @@
 """A subject's calibration: the body the stages compare against, from a labelled trial or a YAML.
 
 `SubjectCalibration` (pydantic, saved as YAML) holds what every stage needs of one subject: the
-markers' mean positions in the pelvis body frame (`labeller.features.body_frame`: origin at the
+markers' mean positions in the pelvis body frame (`triangle_frame.waist_frame`: origin at the
 waist midpoint, +y to the left waist, +z the pelvis plane's normal), the mean and SD of every
 pairwise distance and of the marker set's triangle angles, which markers were measured and
 which assumed, and whether the trial was static. `Calibration` pairs it with the trial it came
@@ -40,8 +40,8 @@ from pydantic import BaseModel, ConfigDict
 from qtm_live.c3dio import Recording, read_c3d
 from qtm_live.config_io import load_yaml_model
 from qtm_live.errors import ConfigError, InputFileError
-from qtm_live.labeller.features import body_frames
 from qtm_live.markerset import MarkerSet, triangle_angles_deg
+from qtm_live.triangle_frame import waist_frame
 
 FORMAT = "qtm-live-calibration/1"
 PELVIS = ("SPINE", "LWAIST", "RWAIST")
@@ -271,7 +271,7 @@ def from_trial(rec: Recording, ms: MarkerSet, source: str = "") -> Calibration:
             f"calibration {source}: no frame shows enough of the pelvis (two of SPINE, LWAIST, "
             "RWAIST and the trunk) to place the body"
         )
-    body = body_frames(pelvis[:, 0], pelvis[:, 1], pelvis[:, 2])
+    body = waist_frame(pelvis[:, 0], pelvis[:, 1], pelvis[:, 2])
     filled, how = _assume_missing(pos, measured, pelvis, body, ms, scale)
     sc = _statistics(filled, measured, how, body, ms, scale, assembled, rec.rate / step, source)
     trial_pos = filled.copy()
@@ -491,7 +491,7 @@ def _tpose_body(ms: MarkerSet) -> np.ndarray:
     """(M, 3) the marker set's T-pose in its own pelvis body frame."""
     t = ms.tpose_array
     ip = [ms.index[n] for n in PELVIS]
-    b = body_frames(t[None, ip[0]], t[None, ip[1]], t[None, ip[2]])[0]
+    b = waist_frame(t[ip[0]], t[ip[1]], t[ip[2]])
     return t @ b[:3, :3].T + b[:3, 3]
 
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from qtm_live.geometry.reference import Reference
 from qtm_live.geometry.state import Labelling
+from qtm_live.triangle_frame import triangle_axes
 
 STEP = "reconstruct"
 # marker -> (sphere centre 1 = knee, sphere centre 2 = calf, plane reference = hip)
@@ -78,20 +79,11 @@ def circle_points(
     return k + along * x + radius * (np.cos(phase) * y + np.sin(phase) * z)
 
 
-def _pelvis_frames(lab: Labelling) -> np.ndarray:
-    """(frames, 3, 3) orthonormal pelvis axes (columns) from SPINE, LWAIST, RWAIST; NaN if absent."""
-    sp, lw, rw = (lab.trajectory(n).astype(np.float64) for n in ("SPINE", "LWAIST", "RWAIST"))
-    ax = _unit(lw - rw)
-    up = np.cross(lw - sp, rw - sp)
-    fw = _unit(np.cross(up, ax))
-    return np.stack([ax, fw, np.cross(ax, fw)], axis=-1)
-
-
 def carry_plane(y_world: np.ndarray, lab: Labelling, need: np.ndarray) -> np.ndarray:
     """Fill frames without the hip-plane direction: interpolate it in the pelvis's own frame
     between the frames around the gap (offline we may look ahead), since the leg turns with the
     pelvis; where the pelvis is absent too, carry the last direction in the world."""
-    rot = _pelvis_frames(lab)
+    rot = triangle_axes(*(lab.trajectory(n) for n in ("SPINE", "LWAIST", "RWAIST")))  # NaN: absent
     have = ~np.isnan(y_world[:, 0])
     pel = ~np.isnan(rot[:, 0, 0])
     y_local = np.einsum("fji,fj->fi", rot, y_world)  # R^T y

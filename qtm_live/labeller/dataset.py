@@ -20,11 +20,11 @@ from scipy.spatial.transform import Rotation
 
 from qtm_live.labeller.features import (
     Normaliser,
-    body_frames,
     frame_features,
     n_features,
     track_kinematics,
 )
+from qtm_live.triangle_frame import waist_frame
 
 PELVIS = ("SPINE", "LWAIST", "RWAIST")
 
@@ -139,7 +139,7 @@ def aligned_positions(
     if pelvis_noise_mm > 0 and rng is not None:
         # the live pelvis is measured: per-frame noise on its points jitters the frame
         p = p + rng.normal(0.0, pelvis_noise_mm, p.shape)
-    t = body_frames(p[:, 0], p[:, 1], p[:, 2])
+    t = waist_frame(p[:, 0], p[:, 1], p[:, 2])
     ok = ~np.isnan(t[:, 0, 0])
     if not ok.any():
         raise ValueError(f"{take.name}: pelvis never visible, cannot align")

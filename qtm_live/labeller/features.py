@@ -13,11 +13,9 @@ single cue of which marker a point is. Features are scaled by training statistic
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from qtm_live.kernels.features import knn_features
 from qtm_live.kernels.kinematics import kinematics_update
@@ -161,63 +159,3 @@ def track_kinematics(pos: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarr
             ok = ok_v[1:] & ok_v[:-1]
             a[2:] = np.where(ok[..., None], np.nan_to_num(dd, nan=0.0), 0.0)
     return v.astype(np.float32), a.astype(np.float32)
-
-
-def body_frame(spine: ArrayLike, lwaist: ArrayLike, rwaist: ArrayLike) -> np.ndarray:
-    """World -> pelvis body frame (4x4 float64): origin at the waist midpoint, +y to the
-    left waist, +x forward (away from SPINE, orthogonal to y), +z = x cross y (up in T-pose).
-
-    Used to build training data and as a fallback when the frame carries pelvis points but
-    no transform. Returns None-equivalent NaN matrix if the triangle is degenerate.
-
-    Plain Python float arithmetic (IEEE float64, as numpy's): this runs once per live frame
-    on 3-vectors, where each numpy call costs more than the arithmetic. Sums of three
-    products are written left to right, as numpy's dot and matmul do them at length 3.
-    """
-    s0, s1, s2 = (float(v) for v in spine)
-    l0, l1, l2 = (float(v) for v in lwaist)
-    r0, r1, r2 = (float(v) for v in rwaist)
-    m0, m1, m2 = 0.5 * (l0 + r0), 0.5 * (l1 + r1), 0.5 * (l2 + r2)
-    y0, y1, y2 = l0 - r0, l1 - r1, l2 - r2
-    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-    f0, f1, f2 = m0 - s0, m1 - s1, m2 - s2
-    if not ny >= 1e-6:  # also NaN
-        return np.full((4, 4), np.nan)
-    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
-    fy = f0 * y0 + f1 * y1 + f2 * y2
-    x0, x1, x2 = f0 - fy * y0, f1 - fy * y1, f2 - fy * y2
-    nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    if not nx >= 1e-6:
-        return np.full((4, 4), np.nan)
-    x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
-    z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0
-    return np.array(
-        [
-            [x0, x1, x2, -(x0 * m0 + x1 * m1 + x2 * m2)],
-            [y0, y1, y2, -(y0 * m0 + y1 * m1 + y2 * m2)],
-            [z0, z1, z2, -(z0 * m0 + z1 * m1 + z2 * m2)],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
-
-
-def body_frames(spine: np.ndarray, lwaist: np.ndarray, rwaist: np.ndarray) -> np.ndarray:
-    """Vectorised `body_frame` over (T, 3) inputs: (T, 4, 4), NaN where undefined."""
-    mid = 0.5 * (lwaist + rwaist)
-    y = lwaist - rwaist
-    y = y / np.linalg.norm(y, axis=1, keepdims=True)
-    fwd = mid - spine
-    x = fwd - np.sum(fwd * y, axis=1, keepdims=True) * y
-    x = x / np.linalg.norm(x, axis=1, keepdims=True)
-    z = np.cross(x, y)
-    r = np.stack([x, y, z], axis=1)
-    t = np.zeros((len(spine), 4, 4))
-    t[:, :3, :3] = r
-    t[:, :3, 3] = -np.einsum("tij,tj->ti", r, mid)
-    t[:, 3, 3] = 1.0
-    return t
-
-
-def apply_transform(t: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 transform to (..., 3) positions."""
-    return (pos @ t[:3, :3].T + t[:3, 3]).astype(np.float32)

@@ -22,6 +22,7 @@ import numpy as np
 
 from qtm_live.pelvis.reference import PelvisReference
 from qtm_live.pelvis.side import body_axes
+from qtm_live.triangle_frame import world_to_frame
 
 # Below this horizontal share of the waist line the heading falls back to the forward axis.
 _MIN_HORIZONTAL = np.sin(np.radians(15.0))
@@ -36,11 +37,7 @@ def body_transform(
 ) -> np.ndarray:
     """World -> body frame of the pelvis."""
     s, left, right = (np.asarray(p, np.float64) for p in (s, left, right))
-    axes = body_axes(s, left, right, ref)
-    t = np.eye(4)
-    t[:3, :3] = axes.T
-    t[:3, 3] = -axes.T @ pelvis_centre(s, left, right)
-    return t
+    return world_to_frame(body_axes(s, left, right, ref), pelvis_centre(s, left, right))
 
 
 def heading_angle(
@@ -63,12 +60,9 @@ def heading_transform(
     """World -> heading frame: rotate about +z by minus the heading, pelvis centre at x=y=0."""
     a = -heading_angle(s, left, right, ref)
     c, si = np.cos(a), np.sin(a)
-    rot = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
+    axes = np.array([[c, si, 0.0], [-si, c, 0.0], [0.0, 0.0, 1.0]])  # columns: x, y, z
     centre = pelvis_centre(s, left, right)
-    t = np.eye(4)
-    t[:3, :3] = rot
-    t[:3, 3] = -rot @ np.array([centre[0], centre[1], 0.0])
-    return t
+    return world_to_frame(axes, (centre[0], centre[1], 0.0))
 
 
 def transform_for(
@@ -85,8 +79,3 @@ def rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
     """Angle (degrees) of the rotation between the rotation parts of two transforms."""
     rel = a[:3, :3] @ b[:3, :3].T
     return float(np.degrees(np.arccos(np.clip((np.trace(rel) - 1.0) / 2.0, -1.0, 1.0))))
-
-
-def apply(t: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Transform (n, 3) points."""
-    return np.asarray(points, np.float64) @ t[:3, :3].T + t[:3, 3]

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qtm_live.pelvis.reductions import dist3, dot3, masked_mean0, masked_std0, norm3
-from qtm_live.pelvis.reference import PelvisReference, cross3
+from qtm_live.pelvis.reductions import cross3, dist3, dot3, masked_mean0, masked_std0, norm3
+from qtm_live.pelvis.reference import PelvisReference
 from qtm_live.pelvis.tolerances import Tolerances
 from qtm_live.pelvis.window import PointWindow
 

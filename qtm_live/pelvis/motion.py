@@ -10,15 +10,18 @@ through them; with one, the whole rotation; with none, everything):
 - the spin prior: the last angular velocity of the triangle, decaying, when the points around
   moved on their own (a turn bends every joint).
 With none visible and no anchor, the median motion of the points around moves it.
+
+Per-frame work on one 3x3 (the rotation vector) is plain float arithmetic: numpy's per-call
+cost would be most of its time.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from qtm_live.pelvis.reductions import dist3, masked_std0
-from qtm_live.pelvis.reference import cross3, one_triangle_axes
+from qtm_live.pelvis.reductions import cross3, dist3, masked_std0
 from qtm_live.pelvis.window import PointWindow
+from qtm_live.triangle_frame import triangle_axes
 
 
 class PelvisMotion:
@@ -60,11 +63,9 @@ class PelvisMotion:
     def _learn_spin(self, full: np.ndarray) -> None:
         """Angular velocity (rotation vector per frame, smoothed) from consecutive frames with
         all three pelvis markers measured: the prior for the rotation nobody can see."""
-        axes = one_triangle_axes(full[0], full[1], full[2])
+        axes = triangle_axes(full[0], full[1], full[2])
         if self._prev_axes is not None and self._prev_axes_t == self.t - 1:
-            r0, r1, r2 = _rotvec_floats(axes @ self._prev_axes.T)
-            s0, s1, s2 = self.spin.tolist()  # the running mean in floats: the same arithmetic
-            self.spin = np.array([0.7 * s0 + 0.3 * r0, 0.7 * s1 + 0.3 * r1, 0.7 * s2 + 0.3 * r2])
+            self.spin = 0.7 * self.spin + 0.3 * _rotvec(axes @ self._prev_axes.T)
         self._prev_axes, self._prev_axes_t = axes, self.t
 
     def _store_anchor(self, full: np.ndarray) -> None:
@@ -93,7 +94,7 @@ class PelvisMotion:
                 fin = np.isfinite(d)
                 seen = fin[..., 0] & fin[..., 1] & fin[..., 2]
                 cnt = np.add.reduce(seen, axis=0)
-                # np.nanstd of d where seen, the same operations without its per-call cost.
+                # np.nanstd of d where seen
                 sd3 = masked_std0(d, seen[..., None], cnt[:, None])
                 sd = np.maximum(np.maximum(sd3[:, 0], sd3[:, 1]), sd3[:, 2])  # .max(axis=1)
                 rigid = (cnt >= self.cfg.min_common_frames) & (
@@ -276,27 +277,18 @@ class PelvisMotion:
 
 
 def _rotvec(r: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix (small angles in practice)."""
-    return np.array(_rotvec_floats(r))
-
-
-def _rotvec_floats(r: np.ndarray) -> tuple[float, float, float]:
-    """`_rotvec` as three floats.
-
-    Scalar arithmetic on the nine entries (numpy's per-call cost is most of the time on a 3x3),
-    in the order np.trace / np.clip would use; np.arccos and np.sin are kept (numpy's SIMD
-    arccos is not libm's to the last bit)."""
+    """Rotation vector of a rotation matrix (small angles in practice), from its nine entries."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
     c = (r00 + r11 + r22 - 1.0) / 2.0
     c = -1.0 if c < -1.0 else min(c, 1.0)  # a NaN stays NaN (first argument), as with np.clip
     angle = float(np.arccos(c))
     v0, v1, v2 = r21 - r12, r02 - r20, r10 - r01
     if angle < 1e-9:
-        return 0.5 * v0, 0.5 * v1, 0.5 * v2
+        return np.array([0.5 * v0, 0.5 * v1, 0.5 * v2])
     if angle > np.pi - 1e-3:  # a half turn between frames is no motion a body makes
-        return 0.0, 0.0, 0.0
+        return np.zeros(3)
     k = float(angle / (2.0 * np.sin(angle)))
-    return v0 * k, v1 * k, v2 * k
+    return np.array([v0 * k, v1 * k, v2 * k])
 
 
 def _rotmat(rv: np.ndarray) -> np.ndarray:

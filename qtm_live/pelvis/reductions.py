@@ -42,6 +42,13 @@ def dot3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross(a, b) for broadcastable (..., 3) arrays: the same products, in its order."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+
+
 def norm3(v: np.ndarray) -> np.ndarray:
     """np.linalg.norm(v, axis=-1) for a (..., 3) array."""
     x, y, z = v[..., 0], v[..., 1], v[..., 2]

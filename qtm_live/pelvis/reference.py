@@ -11,7 +11,6 @@ Body frame: origin at the pelvis centre (mean of the three pelvis markers), +x f
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,55 +19,13 @@ from qtm_live.c3dio import Recording
 from qtm_live.calibration import Calibration, as_calibration
 from qtm_live.errors import ConfigError
 from qtm_live.markerset import MarkerSet, triangle_angles_deg
+from qtm_live.triangle_frame import triangle_axes
 
 PELVIS = ("SPINE", "LWAIST", "RWAIST")
 # Markers whose body-frame position stays close to the template in most swimming poses: the
 # hips ride just below the waists and the trunk rarely bends far; limbs are left out.
 TEMPLATE_MARKERS = ("LHIP", "RHIP", "STOM", "CHST", "LSHO", "RSHO", "LHEAD", "RHEAD")
 _TORSO = ("LSHO", "RSHO", "CHST", "LHEAD", "RHEAD", "STOM")
-
-
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product on the last axis (np.cross is slow on the small arrays of the hot path)."""
-    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
-
-
-def triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) orthonormal axes (columns) of pelvis triangle(s): y from right to left waist,
-    x from the spine towards the waist midpoint (made perpendicular to y), z = x cross y."""
-    if all(
-        isinstance(v, np.ndarray) and v.shape == (3,) and v.dtype == np.float64
-        for v in (s, left, right)
-    ):
-        return one_triangle_axes(s, left, right)
-    y = left - right
-    y = y / np.sqrt(np.sum(y * y, axis=-1, keepdims=True))
-    f = 0.5 * (left + right) - s
-    x = f - np.sum(f * y, axis=-1, keepdims=True) * y
-    x = x / np.sqrt(np.sum(x * x, axis=-1, keepdims=True))
-    z = cross3(x, y)
-    return np.stack([x, y, z], axis=-1)
-
-
-def one_triangle_axes(s: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """`triangle_axes` of one triangle given as three float64 3-vectors, in plain floats: the
-    tracker asks for it several times a frame, and on 3-vectors numpy's per-call cost is most
-    of the time. Same operations in the same order as the array version, so the same numbers."""
-    sx, sy, sz = s.tolist()
-    lx, ly, lz = left.tolist()
-    rx, ry, rz = right.tolist()
-    yx, yy, yz = lx - rx, ly - ry, lz - rz
-    n = math.sqrt(yx * yx + yy * yy + yz * yz)
-    yx, yy, yz = yx / n, yy / n, yz / n
-    fx, fy, fz = 0.5 * (lx + rx) - sx, 0.5 * (ly + ry) - sy, 0.5 * (lz + rz) - sz
-    d = fx * yx + fy * yy + fz * yz
-    xx, xy, xz = fx - d * yx, fy - d * yy, fz - d * yz
-    n = math.sqrt(xx * xx + xy * xy + xz * xz)
-    xx, xy, xz = xx / n, xy / n, xz / n
-    zx, zy, zz = xy * yz - xz * yy, xz * yx - xx * yz, xx * yy - xy * yx
-    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,10 @@ tracker as they arrive:
 - direction of travel: swimmers travel head first, so a fast pelvis moves along body +z; weak;
 - translation (algorithm 6): the previous triangle moved by its spine's displacement onto the new
   one; the waist it lands nearer keeps the side. Only as good as the gap is short.
+
+`body_fit` runs every other frame of a tracked pelvis, so it makes few numpy calls (one
+nearest-point search for all hypotheses, sums over x, y, z written out in numpy's order);
+tests/pelvis/test_pelvis.py checks it against the direct computation.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ import math
 import numpy as np
 
 from qtm_live.pelvis.reductions import mean_last
-from qtm_live.pelvis.reference import PelvisReference, triangle_axes
+from qtm_live.pelvis.reference import PelvisReference
+from qtm_live.triangle_frame import triangle_axes
 
 
 def body_axes(
@@ -32,41 +37,9 @@ def body_axes(
     return triangle_axes(s, left, right) @ ref.tilt.T
 
 
-def _hypothesis_axes(apex: np.ndarray, w1: np.ndarray, w2: np.ndarray) -> np.ndarray:
-    """(2, 3, 3) triangle axes under W1-left and W1-right (before the subject's tilt).
-
-    One triangle's axes in plain floats (numpy's per-call cost dominates on 3-vectors); the
-    second hypothesis swaps the waists, which in IEEE arithmetic negates y (w2 - w1 is exactly
-    -(w1 - w2)) and hence z, and leaves x unchanged: the same numbers `triangle_axes` gives on
-    the stacked pair, bit for bit. A degenerate triangle (coincident waists, or the apex on
-    the waist line) takes the array version, whose NaN axes fail every test downstream."""
-    sx, sy, sz = apex.tolist()
-    lx, ly, lz = w1.tolist()
-    rx, ry, rz = w2.tolist()
-    yx, yy, yz = lx - rx, ly - ry, lz - rz
-    n = math.sqrt(yx * yx + yy * yy + yz * yz)
-    if not n > 0.0:
-        return _hypothesis_axes_arrays(apex, w1, w2)
-    yx, yy, yz = yx / n, yy / n, yz / n
-    fx, fy, fz = 0.5 * (lx + rx) - sx, 0.5 * (ly + ry) - sy, 0.5 * (lz + rz) - sz
-    d = fx * yx + fy * yy + fz * yz
-    xx, xy, xz = fx - d * yx, fy - d * yy, fz - d * yz
-    n = math.sqrt(xx * xx + xy * xy + xz * xz)
-    if not n > 0.0:
-        return _hypothesis_axes_arrays(apex, w1, w2)
-    xx, xy, xz = xx / n, xy / n, xz / n
-    zx, zy, zz = xy * yz - xz * yy, xz * yx - xx * yz, xx * yy - xy * yx
-    return np.array(
-        [
-            [[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]],
-            [[xx, -yx, -zx], [xy, -yy, -zy], [xz, -yz, -zz]],
-        ]
-    )
-
-
-def _hypothesis_axes_arrays(apex: np.ndarray, w1: np.ndarray, w2: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return triangle_axes(np.stack([apex, apex]), np.stack([w1, w2]), np.stack([w2, w1]))
+# Column signs of the triangle axes under W1-left and W1-right: swapping the waists negates y
+# (w2 - w1 is exactly -(w1 - w2)) and so z, and leaves x as it is.
+_HYPOTHESES = np.array([[[1.0, 1.0, 1.0]], [[1.0, -1.0, -1.0]]])
 
 
 class _TemplateCache:
@@ -117,12 +90,7 @@ def _nearest(
     points: np.ndarray, pred: np.ndarray, cap_mm: float, exclude: list[int] | None = None
 ) -> np.ndarray:
     """(h, k) distance from each predicted template marker to the nearest point, capped;
-    the points at indices `exclude` are left out (their distances made infinite).
-
-    Squared distances summed over the coordinate planes (x, then y, then z: the order numpy's
-    sum over a last axis of 3 uses, so the same numbers) rather than by a reduction over that
-    axis, and with the points along the innermost axis: numpy's loops over an innermost axis
-    of 3 cost per element (h * k * n of them) more than the arithmetic."""
+    the points at indices `exclude` are left out (their distances made infinite)."""
     diff = pred.transpose(2, 0, 1)[..., None] - np.ascontiguousarray(points.T)[:, None, None, :]
     diff *= diff  # (3, h, k, n)
     sq = diff[0] + diff[1] + diff[2]
@@ -166,22 +134,16 @@ def body_fit(
       positive: decoy. The STOM template marker is left out of both of its scores.
     `points` are the other usable points of the frame (pelvis excluded); `size` scales the
     template to the subject. Also returns the (2, 3, 3) body axes of the hypotheses W1-left and
-    W1-right it made (`body_axes` of each, bit for bit; None when there are no other points),
+    W1-right it made (`body_axes` of each; None when there are no other points),
     which `travel_from_axes` reuses. `exclude`: indices into `points` to leave out (the
-    triangle's own points, when `points` are all of the frame's: no copy without them).
-
-    Per frame this runs every other frame of a tracked pelvis, so it is written for few numpy
-    calls: the real hypotheses' predicted markers are made once (the decoy test's real score
-    is the same distances without STOM), and the real and decoy predictions share one nearest
-    point search."""
+    triangle's own points, when `points` are all of the frame's: no copy without them). The
+    decoy test's real score is the real hypotheses' distances without STOM."""
     if len(points) == (len(set(exclude)) if exclude else 0):
         return 0.0, cap_mm, -np.inf, None
     c = _cache(ref)
     centre = (s + w1 + w2) / 3.0
-    raw = _hypothesis_axes(s, w1, w2)
+    raw = triangle_axes(s, w1, w2) * _HYPOTHESES  # (2, 3, 3)
     with_decoy = ref.decoy_tilt is not None
-    # Body axes of the two hypotheses: the stacked product is, slice for slice, the product
-    # body_axes makes (numpy's matmul runs the same kernel per 3x3 slice).
     axes = raw @ ref.tilt.T
     if not c.k and not with_decoy:
         return 0.0, cap_mm, -np.inf, axes
@@ -201,8 +163,7 @@ def body_fit(
         evidence, best = 0.0, cap_mm
     if not with_decoy:
         return evidence, best, -np.inf, axes
-    # Mean over the template rows without STOM, real and decoy: one reduction over a (2, 2, m)
-    # view, each row summed in order as the two (2, m) means would be.
+    # Means over the template rows without STOM, real and decoy, per hypothesis.
     m = len(c.keep_idx)
     (r0, d0), (r1, d1) = mean_last(d[:, c.pair_idx].reshape(2, 2, m)).tolist()
     return evidence, best, _min2(r0, r1) - _min2(d0, d1), axes
@@ -262,7 +223,7 @@ def travel_evidence(
 def travel_from_axes(velocity: np.ndarray, axes: np.ndarray, min_speed: float) -> float:
     """`travel_evidence` from the hypotheses' body axes `body_fit` made for the same triangle
     (the same numbers, without making the axes again)."""
-    speed = math.sqrt(velocity.dot(velocity))  # np.linalg.norm: sqrt of the same dot product
+    speed = math.sqrt(velocity.dot(velocity))
     if not math.isfinite(speed) or speed < min_speed:
         return 0.0
     return float(velocity @ (axes[0][:, 2] - axes[1][:, 2])) / (2.0 * speed)

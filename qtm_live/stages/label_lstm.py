@@ -37,12 +37,12 @@ ankle's label is caught by its distance to the knee, and a missing shank label c
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
 import numpy as np
 import torch
 
+from qtm_live import triangle_frame
 from qtm_live.corrections import OperatorPins
 from qtm_live.frame import Flag, Frame
 from qtm_live.kernels import warm_up as warm_up_kernels
@@ -50,12 +50,7 @@ from qtm_live.labeller.assign import assign_labels
 from qtm_live.labeller.checkpoint import Checkpoint, load_checkpoint
 from qtm_live.labeller.dataset import quasi_rigid_triangles
 from qtm_live.labeller.evidence import Evidence
-from qtm_live.labeller.features import (
-    KinematicsTracker,
-    apply_transform,
-    body_frame,
-    frame_features,
-)
+from qtm_live.labeller.features import KinematicsTracker, frame_features
 from qtm_live.labeller.model import IncrementalLSTM
 from qtm_live.labeller.postprocess import (
     procrustes_fill,
@@ -227,14 +222,9 @@ class LabelLstm(Stage):
                 if ppos is None and all(0 <= i < n for i in pts):
                     ppos = frame.positions[pts]
                 if ppos is not None:
-                    # three points as Python floats: body_frame does its 3-vector math on them
-                    if not (isinstance(ppos, np.ndarray) and ppos.shape == (3, 3)):
-                        ppos = np.asarray(ppos, dtype=np.float64).reshape(3, 3)
-                    spine, lw, rw = ppos.tolist()  # float32 or float64 entries: exact as floats
-                    cand = body_frame(spine, lw, rw)
-                    # the sum is finite exactly when every entry is (entries are bounded
-                    # rotations and translations in mm, far from overflow)
-                    if math.isfinite(cand.sum()):
+                    ppos = np.asarray(ppos, dtype=np.float64).reshape(3, 3)
+                    cand = triangle_frame.waist_frame(ppos[0], ppos[1], ppos[2])
+                    if np.isfinite(cand).all():  # NaN: a degenerate triangle
                         t, self.alignment_source = cand, "pelvis"
         if t is None:
             al = alignment_of(frame)
@@ -279,7 +269,7 @@ class LabelLstm(Stage):
             # network's dynamics and the velocity features are those of 100 Hz; the grid
             # starts at the first aligned frame, so that frame is labelled at any rate
             self._steps += 1
-            pos = apply_transform(t, upos)
+            pos = triangle_frame.apply(t, upos)
             # kinematics in the world frame: relative speed magnitudes do not depend on the
             # frame, and this way the body frame's jitter does not enter them
             vel, acc = self._kin.update(keys, upos, self._steps, stride / self.context.rate)

@@ -1,4 +1,4 @@
-"""Features of the LSTM labeller: neighbour order, variants, causal kinematics, alignment."""
+"""Features of the LSTM labeller: neighbour order, variants, causal kinematics."""
 
 from __future__ import annotations
 
@@ -7,9 +7,6 @@ import numpy as np
 from qtm_live.labeller.features import (
     KinematicsTracker,
     Normaliser,
-    apply_transform,
-    body_frame,
-    body_frames,
     frame_features,
     n_features,
     track_kinematics,
@@ -66,24 +63,3 @@ def test_live_kinematics_match_offline_twin_including_gaps():
         v, a = kin.update(keys, pos[t, ok], t, 0.01)
         np.testing.assert_allclose(v, v_off[t, ok], rtol=1e-4, atol=1e-2)
         np.testing.assert_allclose(a, a_off[t, ok], rtol=1e-4, atol=1.0)
-
-
-def test_body_frame_maps_pelvis_to_canonical_pose():
-    spine, lw, rw = (
-        np.array([-100.0, 0, 1000]),
-        np.array([0.0, 150, 1050]),
-        np.array([0.0, -150, 1050]),
-    )
-    rot = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]) @ np.array(
-        [[1, 0, 0], [0, 0, -1], [0, 1, 0.0]]
-    )
-    off = np.array([500.0, -200, 30])
-    t = body_frame(spine @ rot.T + off, lw @ rot.T + off, rw @ rot.T + off)
-    t_ref = body_frame(spine, lw, rw)
-    p = np.array([[0.0, 800, 1400], [50, -100, 200]])
-    np.testing.assert_allclose(
-        apply_transform(t, p @ rot.T + off), apply_transform(t_ref, p), atol=1e-3
-    )
-    np.testing.assert_allclose(apply_transform(t_ref, lw[None])[0], [0, 150, 0], atol=1e-9)
-    tv = body_frames(spine[None], lw[None], rw[None])[0]
-    np.testing.assert_allclose(tv, t_ref, atol=1e-12)

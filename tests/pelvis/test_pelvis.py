@@ -11,7 +11,6 @@ from qtm_live.errors import QtmLiveError
 from qtm_live.markerset import load_markerset
 from qtm_live.pelvis import side
 from qtm_live.pelvis.alignment import (
-    apply,
     body_transform,
     heading_angle,
     heading_transform,
@@ -23,6 +22,7 @@ from qtm_live.pelvis.majority_axis import majority_axis_ok
 from qtm_live.pelvis.reference import reference_from_calibration, reference_from_markerset
 from qtm_live.pelvis.window import PointWindow
 from qtm_live.stages.pelvis import PelvisParams, thesis_tolerances
+from qtm_live.triangle_frame import apply
 
 MS = load_markerset()
 REF = reference_from_markerset(MS)
@@ -335,7 +335,7 @@ def test_coordinate_sums_equal_numpy_reductions_bitwise():
 def _body_fit_reference(points, s, w1, w2, ref, cap_mm, size=1.0):
     """The template and decoy scores written the direct way (three scorings, reductions over
     the coordinate axis): what side.body_fit_scores computes with fewer numpy calls."""
-    from qtm_live.pelvis.reference import triangle_axes
+    from qtm_live.triangle_frame import triangle_axes
 
     def scores(tilt, offset, template):
         raw = triangle_axes(np.stack([s, s]), np.stack([w1, w2]), np.stack([w2, w1]))

@@ -9,12 +9,13 @@ from scipy.spatial.transform import Rotation
 from qtm_live.errors import ConfigError
 from qtm_live.frame import Frame
 from qtm_live.markerset import load_markerset
-from qtm_live.pelvis.alignment import apply, rotation_error_deg
+from qtm_live.pelvis.alignment import rotation_error_deg
 from qtm_live.pelvis.estimate import Alignment
 from qtm_live.stages.align import AlignStage
 from qtm_live.stages.base import StageContext, build_stage
 from qtm_live.stages.pelvis import PelvisStage
 from qtm_live.testing.stage_checks import check_stage
+from qtm_live.triangle_frame import apply
 from tests.stages.test_pelvis_stage import ROLES, body_stream
 
 MS = load_markerset()
