@@ -64,6 +64,8 @@ class PelvisMotion:
         """Angular velocity (rotation vector per frame, smoothed) from consecutive frames with
         all three pelvis markers measured: the prior for the rotation nobody can see."""
         axes = triangle_axes(full[0], full[1], full[2])
+        if np.isnan(axes[0, 0]):  # collinear or coincident: no rotation to learn from
+            return
         if self._prev_axes is not None and self._prev_axes_t == self.t - 1:
             self.spin = 0.7 * self.spin + 0.3 * _rotvec(axes @ self._prev_axes.T)
         self._prev_axes, self._prev_axes_t = axes, self.t

@@ -321,8 +321,27 @@ def test_rotvec_is_the_rotation_of_the_matrix():
     assert np.isnan(_rotvec(np.full((3, 3), np.nan))).all()
 
 
+def test_spin_is_learned_from_turning_triangles_and_not_from_degenerate_ones():
+    from qtm_live.pelvis.motion import PelvisMotion, _rotmat
+
+    motion = PelvisMotion(None, 1.0, None)  # type: ignore[arg-type]
+    tri = np.array([[-100.0, 0, 0], [0, 150, 0], [0, -150, 0]])
+    turn = _rotmat(np.array([0.0, 0.0, 0.02]))  # 0.02 rad a frame about z
+    for t in range(3):
+        motion.t = t
+        motion._learn_spin(tri @ np.linalg.matrix_power(turn, t).T)
+    # two updates of the running mean (0.7 old + 0.3 new) from zero
+    np.testing.assert_allclose(motion.spin, [0, 0, 0.02 * (0.3 + 0.7 * 0.3)], atol=1e-9)
+    before = motion.spin.copy()
+    motion.t = 3
+    motion._learn_spin(np.array([[0.0, 0, 0], [0, 150, 0], [0, -150, 0]]))  # apex on the line
+    motion.t = 4
+    motion._learn_spin(tri)
+    np.testing.assert_array_equal(motion.spin, before)  # nothing learned across the gap
+
+
 def test_coordinate_sums_equal_numpy_reductions_bitwise():
-    from qtm_live.pelvis.reductions import dist3, dot3, mean_last, norm3
+    from qtm_live.pelvis.reductions import cross3, dist3, dot3, mean_last, norm3
 
     rng = np.random.default_rng(5)
     a, b = rng.normal(0.0, 700.0, (2, 40, 6, 3))
@@ -330,6 +349,7 @@ def test_coordinate_sums_equal_numpy_reductions_bitwise():
     assert np.array_equal(dist3(a, b[:1]), np.linalg.norm(a - b[:1], axis=-1))
     assert np.array_equal(dot3(a, b), np.sum(a * b, axis=-1))
     assert np.array_equal(mean_last(a[..., 0]), a[..., 0].mean(axis=-1))
+    assert np.array_equal(cross3(a, b[:1]), np.cross(a, b[:1]))
 
 
 def _body_fit_reference(points, s, w1, w2, ref, cap_mm, size=1.0):
