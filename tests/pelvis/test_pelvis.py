@@ -11,7 +11,6 @@ from qtm_live.errors import QtmLiveError
 from qtm_live.markerset import load_markerset
 from qtm_live.pelvis import side
 from qtm_live.pelvis.alignment import (
-    apply,
     body_transform,
     heading_angle,
     heading_transform,
@@ -23,6 +22,7 @@ from qtm_live.pelvis.majority_axis import majority_axis_ok
 from qtm_live.pelvis.reference import reference_from_calibration, reference_from_markerset
 from qtm_live.pelvis.window import PointWindow
 from qtm_live.stages.pelvis import PelvisParams, thesis_tolerances
+from qtm_live.triangle_frame import apply
 
 MS = load_markerset()
 REF = reference_from_markerset(MS)
@@ -321,8 +321,27 @@ def test_rotvec_is_the_rotation_of_the_matrix():
     assert np.isnan(_rotvec(np.full((3, 3), np.nan))).all()
 
 
+def test_spin_is_learned_from_turning_triangles_and_not_from_degenerate_ones():
+    from qtm_live.pelvis.motion import PelvisMotion, _rotmat
+
+    motion = PelvisMotion(None, 1.0, None)  # type: ignore[arg-type]
+    tri = np.array([[-100.0, 0, 0], [0, 150, 0], [0, -150, 0]])
+    turn = _rotmat(np.array([0.0, 0.0, 0.02]))  # 0.02 rad a frame about z
+    for t in range(3):
+        motion.t = t
+        motion._learn_spin(tri @ np.linalg.matrix_power(turn, t).T)
+    # two updates of the running mean (0.7 old + 0.3 new) from zero
+    np.testing.assert_allclose(motion.spin, [0, 0, 0.02 * (0.3 + 0.7 * 0.3)], atol=1e-9)
+    before = motion.spin.copy()
+    motion.t = 3
+    motion._learn_spin(np.array([[0.0, 0, 0], [0, 150, 0], [0, -150, 0]]))  # apex on the line
+    motion.t = 4
+    motion._learn_spin(tri)
+    np.testing.assert_array_equal(motion.spin, before)  # nothing learned across the gap
+
+
 def test_coordinate_sums_equal_numpy_reductions_bitwise():
-    from qtm_live.pelvis.reductions import dist3, dot3, mean_last, norm3
+    from qtm_live.pelvis.reductions import cross3, dist3, dot3, mean_last, norm3
 
     rng = np.random.default_rng(5)
     a, b = rng.normal(0.0, 700.0, (2, 40, 6, 3))
@@ -330,12 +349,13 @@ def test_coordinate_sums_equal_numpy_reductions_bitwise():
     assert np.array_equal(dist3(a, b[:1]), np.linalg.norm(a - b[:1], axis=-1))
     assert np.array_equal(dot3(a, b), np.sum(a * b, axis=-1))
     assert np.array_equal(mean_last(a[..., 0]), a[..., 0].mean(axis=-1))
+    assert np.array_equal(cross3(a, b[:1]), np.cross(a, b[:1]))
 
 
 def _body_fit_reference(points, s, w1, w2, ref, cap_mm, size=1.0):
     """The template and decoy scores written the direct way (three scorings, reductions over
     the coordinate axis): what side.body_fit_scores computes with fewer numpy calls."""
-    from qtm_live.pelvis.reference import triangle_axes
+    from qtm_live.triangle_frame import triangle_axes
 
     def scores(tilt, offset, template):
         raw = triangle_axes(np.stack([s, s]), np.stack([w1, w2]), np.stack([w2, w1]))
