@@ -58,6 +58,10 @@ class TrackerConfig:
 
     window_frames: int
     min_common_frames: int
+    # A pelvis found with nothing tracked may be reported after this many frames together
+    # (<= min_common_frames); its triangle is verified once it has min_common_frames of
+    # history, and dropped and banned if it fails then (a provisional start).
+    start_min_common_frames: int
     coast_frames: int
     forget_frames: int
     max_speed_mm_s: float
@@ -115,7 +119,7 @@ class TrackerConfig:
     # Body sizes to try against a new pelvis, relative to its triangle's size: without a
     # calibration the pelvis width says the body's size only to within the subjects' spread
     # (a narrow pelvis on a tall body), so the template is fitted at each and the best kept.
-    template_size_ratios: tuple[float, ...] = (1.0,)
+    template_size_ratios: tuple[float, ...]
 
 
 class _AxisVerdict:
@@ -183,6 +187,7 @@ class PelvisTracker:
         self.motion = PelvisMotion(self.window, self.ref.scale, self.cfg)
         self.t = -1
         self.challenges = 0
+        self.verify_at: int | None = None  # frame a provisional start is verified on
         self.identity_lost_t = 0  # the frame since which there has been no identity
         self._fit_axes: np.ndarray | None = None  # body axes of the last body fit's hypotheses
         # Per-frame constants, made once (the same expressions the checks used inline).
@@ -262,6 +267,8 @@ class PelvisTracker:
         points = [-1, -1, -1]
         if self.has_identity:
             points = self._follow(index_of, pos64)
+            if self.verify_at is not None and self.t >= self.verify_at:
+                points = self._verify_start(points)
         measured = sum(p >= 0 for p in points)
         if measured < 3:
             points = self._search(slots, pos64, keys, points, measured, labels, label_index)
@@ -412,6 +419,35 @@ class PelvisTracker:
         self.keys[i] = -1
         self.probation[i] = 0
 
+    def _verify_start(self, points: list[int]) -> list[int]:
+        """A provisional start with its full history: the triangle must pass the candidate
+        tests on min_common_frames together, as one found the slow way would; else the identity
+        goes and its points are banned (a wrong triangle that looked rigid for a few frames)."""
+        self.verify_at = None
+        slots = [self.window.slot_of.get(int(k), -1) for k in self.keys.tolist()]
+        if min(slots) < 0:
+            return points  # a marker out of the window: tracked on, as any identity
+        tris = find_triangles(
+            self.window,
+            np.array(slots),
+            self.ref,
+            self.tol,
+            self.cfg.min_common_frames,
+            size_range=self.cfg.size_range,
+        )
+        if any(set(t.slots) == set(slots) for t in tris):
+            return points
+        rows = self.window.ordered(np.array(slots))
+        if int(np.isfinite(rows[..., 0]).all(axis=1).sum()) < self.cfg.min_common_frames:
+            self.verify_at = self.t + 1  # not yet seen together long enough: ask again
+            return points
+        for k in self.keys.tolist():
+            self.banned[int(k)] = self.t + self.cfg.forget_frames
+        self.has_identity = False
+        self.keys[:] = -1
+        self.probation[:] = 0
+        return [-1, -1, -1]
+
     def _rigid_history(self, key: int, pelvis_keys: list[int]) -> bool:
         """A point about to be taken as a returning pelvis marker: if it was already seen in the
         window beside the visible pelvis markers, its distances to them must have been steady
@@ -465,7 +501,9 @@ class PelvisTracker:
         )
         return ok, delta, score, decoy
 
-    def _candidates(self, slots: np.ndarray) -> list[tuple[Triangle, _AxisVerdict | bool]]:
+    def _candidates(
+        self, slots: np.ndarray, min_common: int | None = None
+    ) -> list[tuple[Triangle, _AxisVerdict | bool]]:
         """Triangles passing algorithm 4, each with whether it passed the majority-axis checks
         of algorithm 5 (True when those are switched off). The verdict is worked out when first
         asked (`_fits` asks only for a candidate that fits a body): the window does not change
@@ -475,7 +513,7 @@ class PelvisTracker:
             slots[slots >= 0],
             self.ref,
             self.tol,
-            self.cfg.min_common_frames,
+            self.cfg.min_common_frames if min_common is None else min_common,
             size_range=self.cfg.size_range,
             fast=self._fast,
         )
@@ -521,7 +559,8 @@ class PelvisTracker:
         return best
 
     def _search(self, slots, pos, keys, points, measured, labels, label_index) -> list[int]:
-        tris = self._candidates(slots)
+        starting = not (self.has_identity and measured > 0)
+        tris = self._candidates(slots, self.cfg.start_min_common_frames if starting else None)
         if not tris:
             return points
         slot_to_idx = {int(s): i for i, s in enumerate(slots.tolist()) if s >= 0}
@@ -552,14 +591,20 @@ class PelvisTracker:
                         return points
             return points
         # Nothing tracked: start an identity from the best candidate that fits a body.
-        best = self._best_start(tris, slot_to_idx, pos)
-        if best is None:
+        found = self._best_start(tris, slot_to_idx, pos)
+        if found is None:
             return points
-        return self._start(best, pos, keys, labels, label_index)
+        best, tri = found
+        started = self._start(best, pos, keys, labels, label_index)
+        together = len(tri.common_rows)
+        self.verify_at = None
+        if together < self.cfg.min_common_frames:
+            self.verify_at = self.t + self.cfg.min_common_frames - together
+        return started
 
-    def _best_start(self, tris, slot_to_idx, pos) -> tuple | None:
-        """The candidate to start an identity from, as (rank, indices, side evidence, size), or
-        None. The template gate holds at first; past it, within the patient gate, a candidate
+    def _best_start(self, tris, slot_to_idx, pos) -> tuple[tuple, Triangle] | None:
+        """The candidate to start an identity from, as ((rank, indices, side evidence, (size,
+        body ratio)), its triangle), or None. The template gate holds at first; past it, within the patient gate, a candidate
         is taken once `patience_frames` went by, or at once when it is the clear winner: some
         other set of points was tried and fits the body `clear_winner_mm` worse."""
         wide = self.cfg.template_gate_mm + self.cfg.patient_gate_extra_mm
@@ -574,25 +619,28 @@ class PelvisTracker:
             if not ok:
                 continue  # no body around it, or the apex is more likely STOM than SPINE
             total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale * body)
-            entry = (total, idx, delta, (tri.size, ratio), score / ratio)
+            entry = (total, idx, delta, (tri.size, ratio), score / ratio, tri)
             within_gate = score <= self.cfg.template_gate_mm * self.ref.scale * body
             if within_gate and (best is None or total < best[0]):
                 best = entry
-            if best_wide is None or total < best_wide[0]:
+            # Past the gate only with the full rigidity history: an unusual body is taken
+            # late, never on a few frames (its triangle may be any rigid-looking trio).
+            full = len(tri.common_rows) >= self.cfg.min_common_frames
+            if full and (best_wide is None or total < best_wide[0]):
                 best_wide = entry
         if best is not None:
-            return best[:4]
+            return best[:4], best[5]
         if best_wide is None or not self.cfg.patient_gate_extra_mm:
             return None
         waited = self.t - self.identity_lost_t
         if self.cfg.patience_frames and waited > self.cfg.patience_frames:
-            return best_wide[:4]
+            return best_wide[:4], best_wide[5]
         if self.cfg.clear_winner_mm > 0:
             mine = frozenset(best_wide[1])
             runner_up = min((s for s, pts in scores if pts != mine), default=np.inf)
             margin = self.cfg.clear_winner_mm * self.ref.scale * best_wide[3][0]
             if runner_up - best_wide[4] >= margin:
-                return best_wide[:4]
+                return best_wide[:4], best_wide[5]
         return None
 
     def _challenge(self, slots, pos, keys, points, labels, label_index) -> list[int]:

@@ -35,11 +35,13 @@ from qtm_live.stages.base import Stage, StageContext, StageParams, register_stag
 
 class PelvisParams(StageParams):
     # Sliding window (seconds): rigidity is judged over it; a triangle needs min_common_s together
-    # (at least 3 frames). 0.1 s lost the first 10-20 frames of every take: the body template
-    # gate, not a long rigidity history, is what rejects noise triangles (bench_pelvis: no
-    # false pelvis frame on the held-out subjects of either marker set at 0.02 s or 0.1 s).
+    # (at least 3 frames). With nothing tracked a pelvis is reported after start_common_s (at
+    # least 3 frames) and verified once it has min_common_s: waiting the whole 0.1 s lost the
+    # first 10-20 frames of every take, while a triangle only looking rigid over a few frames
+    # (a ghost, a wrong marker set's triangle) fails the full test and is dropped.
     window_s: float = Field(0.2, gt=0)
-    min_common_s: float = Field(0.02, gt=0)
+    min_common_s: float = Field(0.1, gt=0)
+    start_common_s: float = Field(0.02, gt=0)
     # Thesis tolerances (table 4-1 / 4-2 / 4-12), mm and degrees, for the marker-set-sized subject.
     sd_distance_mm: float = Field(5.0, gt=0)
     side_mm: float = Field(24.0, gt=0)
@@ -204,6 +206,7 @@ def tracker_config(
     return TrackerConfig(
         window_frames=window,
         min_common_frames=min(window, max(3, frames(p.min_common_s))),
+        start_min_common_frames=min(window, max(3, frames(min(p.start_common_s, p.min_common_s)))),
         coast_frames=frames(p.coast_s),
         forget_frames=frames(p.forget_s),
         max_speed_mm_s=p.max_speed_mm_s,

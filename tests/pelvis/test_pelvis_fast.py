@@ -42,9 +42,11 @@ def test_calibrated_subject_is_found_within_a_few_frames():
     frames, truth = body_stream(40)
     ctx = StageContext(markerset=MS, calibration=tpose_calibration())
     fast = run(PelvisStage(context=ctx), frames)
-    slow = run(PelvisStage(PelvisStage.Params(fast_common_s=0), context=ctx), frames)
+    slow = run(
+        PelvisStage(PelvisStage.Params(fast_common_s=0, start_common_s=0.1), context=ctx), frames
+    )
     assert first_found(fast, truth) <= 3
-    assert first_found(slow, truth) >= 9  # min_common_s = 0.1 s at 100 Hz
+    assert first_found(slow, truth) >= 9  # the full history, 0.1 s at 100 Hz
     for o, tr in zip(fast, truth):  # nothing else is ever reported, and sides are right
         got = roles_of(o, tr)
         assert all(g is None or g == r for g, r in zip(got, ROLES))
@@ -55,7 +57,10 @@ def test_weaker_short_cut_without_calibration():
     frames, truth = body_stream(40)
     ctx = StageContext(markerset=MS)
     fast = run(PelvisStage(context=ctx), frames)
-    slow = run(PelvisStage(PelvisStage.Params(fast_uncal_common_s=0), context=ctx), frames)
+    slow = run(
+        PelvisStage(PelvisStage.Params(fast_uncal_common_s=0, start_common_s=0.1), context=ctx),
+        frames,
+    )
     assert first_found(fast, truth) <= 5
     assert first_found(slow, truth) >= 9
     for o, tr in zip(fast, truth):
@@ -87,7 +92,7 @@ def test_real_take_found_sooner_and_no_false_triangles(shared_c3d, name):
     sc = scenarios.from_labelled(rec, MS, seed=3, calibration=cal, mean_tracklet_s=1.5)
     ctx = StageContext(markerset=MS, rate=rec.rate, calibration=cal)
     got = {}
-    for key, params in (("fast", {}), ("slow", {"fast_common_s": 0})):
+    for key, params in (("fast", {}), ("slow", {"fast_common_s": 0, "start_common_s": 0.1})):
         stage = PelvisStage(PelvisStage.Params(**params), context=ctx)
         got[key] = scoring.score(
             run(stage, sc.frames), sc.point_truth, sc.pelvis_true, ROLES, stage.ref, sc.rate
@@ -98,3 +103,36 @@ def test_real_take_found_sooner_and_no_false_triangles(shared_c3d, name):
     assert fast.cases_found == fast.cases
     assert np.median(fast.delays) < np.median(slow.delays)
     assert max(fast.delays) <= max(4, round(0.02 * rec.rate) + 1)
+
+
+def test_a_new_pelvis_is_reported_within_a_few_frames_without_calibration():
+    # Nothing tracked: a triangle passing every test on start_common_s (3 frames here) is
+    # reported then, not after the full min_common_s history (10 frames).
+    frames, truth = body_stream(40)
+    ctx = StageContext(markerset=MS)
+    params = PelvisStage.Params(fast_uncal_common_s=0)
+    early = run(PelvisStage(params, context=ctx), frames)
+    late = run(PelvisStage(params.model_copy(update={"start_common_s": 0.1}), context=ctx), frames)
+    assert first_found(early, truth) <= 3 < 9 <= first_found(late, truth)
+
+
+def test_a_provisional_pelvis_failing_its_full_history_is_dropped_and_banned():
+    # The spine marker stays rigid with the waists for the first frames, then drifts away from
+    # them: a provisional start takes it, the check on the full history drops it.
+    frames, truth = body_stream(40)
+    spine, waists = ROLES[0], ROLES[1:]
+    for t, (f, tr) in enumerate(zip(frames, truth)):
+        s = int(np.flatnonzero(tr == spine)[0])
+        w = [int(np.flatnonzero(tr == r)[0]) for r in waists]
+        pos = f.positions.copy()
+        centre = pos[w].mean(axis=0)
+        pos[s] = centre + (pos[s] - centre) * (1.0 + 0.03 * max(0, t - 2))
+        frames[t] = Frame(number=f.number, timestamp_us=f.timestamp_us, positions=pos, ids=f.ids)
+    stage = PelvisStage(
+        PelvisStage.Params(fast_uncal_common_s=0), context=StageContext(markerset=MS)
+    )
+    outs = run(stage, frames)
+    assert first_found(outs, truth) <= 3
+    later = [roles_of(o, tr) for o, tr in zip(outs[15:], truth[15:])]
+    assert all(r[0] != spine for r in later)  # the drifting marker is never the spine again
+    assert stage.tracker.banned  # its points are banned for forget_s
