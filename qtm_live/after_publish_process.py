@@ -12,8 +12,9 @@ at once (one checked, one waiting), the rest wait here and the oldest is dropped
 when the queue is full. Control calls (a reset, a rate change) keep their order with the
 frames and are never dropped; they also run here on the parent's copies of the monitors, so
 their vote channels are cleared as in the thread version. A reader thread takes each result:
-the votes go to the parent's `GeometryVotes` (which the fuse stage reads), the disagreement to
-`on_result`, the stage timings to the pipeline's monitor timers.
+the votes go to the parent's `GeometryVotes` (which the fuse stage reads), with the geometry's
+chain whenever it changed, the disagreement to `on_result`, the stage timings to the
+pipeline's monitor timers.
 """
 
 from __future__ import annotations
@@ -199,8 +200,10 @@ class AfterPublishProcess:
                 msg = self._conn.recv()
             except (EOFError, OSError):
                 break
-            _, number, votes, disagreement, durations, error = msg
+            _, number, votes, chains, disagreement, durations, error = msg
             try:
+                for i, chain in chains:  # before the votes made with it
+                    monitors[i].votes.set_chain(chain)
                 for i, snap_frame, keys, rows in votes:
                     from qtm_live.fusion.votes import VoteSnapshot
 
@@ -256,6 +259,7 @@ def _child_main(specs, conn, niceness: int) -> None:
         importlib.import_module(module)  # only the monitors' modules: not torch's labeller
         cls = STAGES[name]
         stages.append(cls(cls.Params.model_validate(params), context=ctx))
+    sent_chains: dict[int, Any] = {}  # the chain each vote channel's reader has (by stage)
     while True:
         try:
             msg = conn.recv()
@@ -283,15 +287,21 @@ def _child_main(specs, conn, niceness: int) -> None:
                 durations.append(time.perf_counter_ns() - t0)
         except Exception as exc:  # noqa: BLE001 - reported to the parent, the child goes on
             error = f"{type(exc).__name__}: {exc}"
-        votes = []
+        votes, chains = [], []
         for i, s in enumerate(stages):
             channel = getattr(s, "votes", None)
             if isinstance(channel, GeometryVotes):
                 snap = channel.at(number, 0)
                 if snap is not None and snap.frame == number:
                     votes.append((i, snap.frame, snap.keys, np.asarray(snap.votes[:-1])))
+                # a new chain (reset, subject sized, calibration switched; ~5 kB): the fuse
+                # stage asks the parent's channel for the chain the geometry labels with
+                if i not in sent_chains or channel.chain is not sent_chains[i]:
+                    sent_chains[i] = channel.chain
+                    chains.append((i, channel.chain))
         dis = frame.meta.get("disagreement") if error is None else None
         try:
-            conn.send(("result", number, votes, _plain(dis) if dis else None, durations, error))
+            msg = ("result", number, votes, chains, _plain(dis) if dis else None, durations, error)
+            conn.send(msg)
         except (OSError, ValueError):
             return

@@ -12,6 +12,12 @@ the geometry keeps up).
 An identity is a stitched track id where known, else the source trajectory id
 (`identity_keys`, one formula for both stages). The channel keeps a few snapshots only and is
 safe to write from one thread while another reads.
+
+Beside the votes the channel holds the geometry's per-frame chain (`chain`: what it labels a
+frame with now, replaced when the geometry sizes the subject or switches calibration), so
+the fuse stage can ask it for this frame's answer about an identity the votes do not cover
+yet (a tracklet born this frame, the geometry's first frames): the one vote the geometry
+itself adds at this frame, without waiting a frame for it.
 """
 
 from __future__ import annotations
@@ -19,8 +25,16 @@ from __future__ import annotations
 import threading
 from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+
+
+class FrameLabeller(Protocol):
+    """The geometry's per-frame chain (qtm_live.geometry.live.FrameChain): labels (n,) of one
+    frame's usable points from that frame alone (and the pelvis stage's estimate on it)."""
+
+    def label_frame(self, frame) -> np.ndarray: ...
 
 
 def identity_keys(track_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -41,6 +55,7 @@ class VoteSnapshot:
     votes: np.ndarray  # (k + 1, n_markers) float32; the last row is zeros (unknown identities)
     rows: dict[int, int]  # identity -> row
     best: dict[int, tuple[int, float]]  # identity -> (best-voted label, its votes)
+    strongest: float = 0.0  # the most votes any identity's best label has (0: none labelled yet)
 
     @classmethod
     def build(cls, frame: int, keys, votes) -> VoteSnapshot:
@@ -56,7 +71,7 @@ class VoteSnapshot:
         padded[:-1] = votes
         keys.flags.writeable = False
         padded.flags.writeable = False
-        return cls(int(frame), keys, padded, rows, best)
+        return cls(int(frame), keys, padded, rows, best, max(top_votes, default=0.0))
 
     def lookup(self, keys, n_markers: int) -> np.ndarray:
         """(n, n_markers) votes of `keys`, zeros for identities the snapshot does not know."""
@@ -76,6 +91,11 @@ class GeometryVotes:
     def __init__(self, history: int = 16):
         self._snaps: deque[VoteSnapshot] = deque(maxlen=history)
         self._lock = threading.Lock()
+        self.chain: FrameLabeller | None = None  # the geometry's chain now (None: it has none)
+
+    def set_chain(self, chain: FrameLabeller | None) -> None:
+        """The geometry labels with `chain` from now on (one reference swap: no lock needed)."""
+        self.chain = chain
 
     def publish(self, snap: VoteSnapshot) -> None:
         with self._lock:

@@ -13,9 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qtm_live.frame import Frame
 from qtm_live.geometry.reference import Reference
 from qtm_live.geometry.tolerances import ToleranceParams
 from qtm_live.kernels.geometry import chain_labels
+from qtm_live.pelvis.estimate import PelvisEstimate, pelvis_of
 
 # (targets, {target: [(reference, rigid)]}) in chain order; pairs are solved jointly.
 LIVE_CHAIN: list[tuple[tuple[str, ...], dict[str, list[tuple[str, bool]]]]] = [
@@ -100,6 +102,18 @@ def chain_roles() -> set[str]:
     return names
 
 
+def pelvis_inputs(frame: Frame) -> tuple[list[int], np.ndarray | None]:
+    """The pelvis stage's estimate on `frame` as the chain takes it: the pelvis points'
+    indices (-1 absent; all -1 if one is out of range) and the carried positions (3, 3)."""
+    pel = pelvis_of(frame) or PelvisEstimate()
+    pts = list(pel.points)
+    if any(i >= frame.n for i in pts):
+        pts = [-1, -1, -1]
+    carried = pel.positions
+    carried = None if carried is None else np.asarray(carried, dtype=np.float64).reshape(3, 3)
+    return pts, carried
+
+
 def missing_roles(markerset) -> list[str]:
     """The chain's roles a marker set lacks (the geometry labeller needs them all)."""
     return sorted(chain_roles() - set(markerset.labels))
@@ -165,6 +179,11 @@ class FrameChain:
         # the chain's steps in one compiled loop (qtm_live/kernels/geometry.py)
         chain_labels(np.asarray(positions, dtype=np.float64), plane, known, free, out, *self._flat)
         return out
+
+    def label_frame(self, frame: Frame) -> np.ndarray:
+        """Labels (n,) int16 of `frame`'s usable points from the pelvis stage's estimate."""
+        pts, carried = pelvis_inputs(frame)
+        return self.label(frame.positions.astype(np.float64), frame.flags == 0, pts, carried)
 
     def _flatten(self) -> tuple[np.ndarray, ...]:
         """The steps as arrays for the kernel: step -> targets -> checks, by start offsets."""

@@ -8,14 +8,25 @@ votes of frame t - `lag_frames` (1 by default: the frame published just before) 
 the rule of `qtm_live.fusion.rule` per track, with hysteresis on the label each track was
 published with. Live, if the geometry has fallen further behind, it takes the newest votes
 there are (never newer than t - lag_frames), up to `max_lag_frames` old; older than that, or
-none of this stream yet (the first frame of a take, a marker set the geometry cannot label),
-the LSTM's labels are published as they are. Offline (`qtm-live label`, qtm_live.offline)
-every frame's geometry step runs before the next frame, so the lag there is exactly
-`lag_frames`: the same labels as live whenever the geometry keeps up.
+a marker set the geometry cannot label, the LSTM's labels are published as they are.
+
+The votes of t - 1 do not cover an identity the geometry first labels at t: a tracklet born at
+t (the stitcher joined it to no track), or every identity in the geometry's first frames
+(no votes of this stream yet, or none that count). The geometry alone labels those from frame t
+on; so that the published labels are not a frame behind it there, the stage asks the
+geometry's own chain (`votes.chain`, qtm_live.geometry.live.FrameChain, ~0.1-0.2 ms) for frame
+t's answer about them and counts it as the one vote label_geometry itself will add at t, then
+applies the same rule. It runs only in such frames (a few per cent of a take's), not when the
+geometry has fallen behind (its votes too old: the LSTM's labels stand, no extra work).
+
+Offline (`qtm-live label`, qtm_live.offline) every frame's geometry step runs before the next
+frame, so the lag there is exactly `lag_frames`: the same labels as live whenever the
+geometry keeps up.
 
 Built alone (nothing wired) it passes frames through. The LSTM's own labels stay on the frame
 in `meta["lstm_labels"]` ((n,) int16, for the points as label_lstm left them) and
-`meta["fusion"]` says how many labels the geometry changed and the lag used. Revisions of the
+`meta["fusion"]` says how many labels the geometry changed, the lag used and how many
+identities took the chain's vote of this frame (`first_votes`). Revisions of the
 published labels replace the LSTM's.
 """
 
@@ -28,7 +39,7 @@ import numpy as np
 from qtm_live.corrections import OperatorPins, track_keys
 from qtm_live.errors import ConfigError
 from qtm_live.frame import Frame
-from qtm_live.fusion.rule import FuseParams, assign_fused, lstm_stands
+from qtm_live.fusion.rule import FuseParams, assign_fused, counted_best, lstm_stands
 from qtm_live.fusion.votes import GeometryVotes, identity_keys
 from qtm_live.pelvis.estimate import pelvis_of
 from qtm_live.session import Revision
@@ -89,11 +100,11 @@ class FuseStage(Stage):
         if self._start is None:
             self._start = frame.number
         snap = self.votes.at(frame.number, p.lag_frames)
-        if snap is not None and (
-            snap.frame < self._start
-            or frame.number - snap.frame > max(p.max_lag_frames, p.lag_frames)
-        ):
-            snap = None  # another stream's votes, or too old to steer this frame
+        stale = False
+        if snap is not None and snap.frame < self._start:
+            snap = None  # another stream's votes
+        elif snap is not None and frame.number - snap.frame > max(p.max_lag_frames, p.lag_frames):
+            snap, stale = None, True  # too old to steer this frame: the geometry is behind
         # every point usable (the common frame): no gathers into the usable subset
         whole = not frame.flags.any()
         usable = np.arange(frame.n) if whole else (frame.flags == 0).nonzero()[0]
@@ -109,17 +120,30 @@ class FuseStage(Stage):
         ops, op_keys = self._operator, None
         if ops:  # the operator's pins, by label_lstm's track keys
             op_keys = track_keys(frame.track_ids[usable], frame.ids[usable])
-        if snap is not None and key_list:
+        first = {} if stale or not key_list else self._first_votes(frame, usable, snap, key_list)
+        if (snap is not None or first) and key_list:
             pinned = self._pinned(frame, usable, whole)
             if op_keys is not None:
                 pinned = ops.merge(op_keys, np.array(pinned, np.int64)).tolist()
-            get, mv, none = snap.best.get, max(p.min_votes, 1e-12), (-1, 0.0)
-            geometry_best = [b[0] if (b := get(k, none))[1] >= mv else -1 for k in key_list]
+            n_mk = self.context.markerset.n_markers
+            votes = None
+            if first:  # the geometry's vote of this frame added to its snapshot's
+                votes = (
+                    snap.lookup(key_list, n_mk)
+                    if snap is not None
+                    else np.zeros((len(key_list), n_mk), np.float32)
+                )
+                for j, m in first.items():
+                    votes[j, m] += 1.0
+                geometry_best = counted_best(votes, p)
+            else:
+                get, mv, none = snap.best.get, max(p.min_votes, 1e-12), (-1, 0.0)
+                geometry_best = [b[0] if (b := get(k, none))[1] >= mv else -1 for k in key_list]
             if not lstm_stands(geometry_best, lstm_list, current, pinned):
                 lab_u, conf_u = assign_fused(
                     lstm_u.astype(np.int64),
                     frame.confidences[usable],
-                    snap.lookup(key_list, self.context.markerset.n_markers),
+                    snap.lookup(key_list, n_mk) if votes is None else votes,
                     np.array(current, np.int64),
                     np.array(pinned, np.int64),
                     p,
@@ -137,6 +161,7 @@ class FuseStage(Stage):
             "fusion": {
                 "changed": changed,
                 "lag_frames": None if snap is None else frame.number - snap.frame,
+                "first_votes": len(first),
             },
         }
         before = frame.meta.get("revisions", ())
@@ -152,6 +177,27 @@ class FuseStage(Stage):
         labels.flags.writeable = False
         conf.flags.writeable = False
         return frame.evolve(labels=labels, confidences=conf, meta_update=meta)
+
+    def _first_votes(self, frame: Frame, usable, snap, key_list: list) -> dict[int, int]:
+        """The geometry's label of this frame (point's place among the usable ones -> label)
+        for the identities its votes do not cover yet: every one until it has labelled any
+        point of this stream, then those its snapshot does not hold (born since). The one
+        vote label_geometry itself adds at this frame, from the same chain (votes.chain), run
+        here only in such frames (a tracklet's birth, the first frames of a take)."""
+        chain = self.votes.chain if self.votes is not None else None
+        if chain is None:
+            return {}
+        p: FuseParams = self.params  # type: ignore[assignment]
+        if snap is None or snap.strongest < max(p.min_votes, 1e-12):
+            fresh: list[int] | range = range(len(key_list))
+        else:
+            rows = snap.rows
+            fresh = [j for j, k in enumerate(key_list) if k not in rows]
+            if not fresh:
+                return {}
+        now = chain.label_frame(frame)
+        now_u = (now if len(usable) == frame.n else now[usable]).tolist()
+        return {j: m for j in fresh if (m := now_u[j]) >= 0}
 
     def _revisions(self, frame: Frame, usable, current: list, new: list, lstm) -> list[Revision]:
         """A revision for each track whose published label changes from one label."""

@@ -16,7 +16,8 @@ the context's calibration trial, else the synthetic swimmer's range of motion (o
 
 After each frame the votes of the frame's identities are published on `self.votes`, a
 `qtm_live.fusion.votes.GeometryVotes` that `Pipeline.from_config` hands to the stage whose
-config entry says `evidence_from: label_geometry` (the `fuse` stage, before publishing).
+config entry says `evidence_from: label_geometry` (the `fuse` stage, before publishing), with
+the chain the stage labels with (`votes.chain`, for identities those votes do not cover yet).
 """
 
 from __future__ import annotations
@@ -29,9 +30,8 @@ from pydantic import Field
 
 from qtm_live.frame import Frame
 from qtm_live.fusion.votes import GeometryVotes, VoteSnapshot, identity_keys
-from qtm_live.geometry.live import FrameChain, missing_roles
+from qtm_live.geometry.live import FrameChain, missing_roles, pelvis_inputs
 from qtm_live.geometry.reference import Reference
-from qtm_live.pelvis.estimate import PelvisEstimate, pelvis_of
 from qtm_live.stages.base import Stage, StageParams, register_stage
 
 log = logging.getLogger(__name__)
@@ -72,6 +72,7 @@ class GeometryLabelStage(Stage):
                     ", ".join(self.missing),
                 )
                 self._told = True
+            self.votes.set_chain(None)
             return
         if self.context.calibration is not None:
             self.ref = Reference.from_calibration(ms, self.context.calibration)
@@ -86,7 +87,7 @@ class GeometryLabelStage(Stage):
         else:
             self.ref = Reference.from_markerset(ms)
             self._sized = False
-        self.chain = FrameChain(self.ref)
+        self._use(FrameChain(self.ref))
         self._decay = 0.5 ** (1.0 / (p.vote_half_life_s * rate))
         self._forget = max(1, round(p.forget_s * rate))
         self._votes: dict[int, np.ndarray] = {}
@@ -103,10 +104,16 @@ class GeometryLabelStage(Stage):
         chain = FrameChain(ref)
 
         def apply() -> None:
-            self.ref, self.chain = ref, chain
+            self.ref = ref
+            self._use(chain)
             self._sized, self._perimeters = True, []
 
         return apply
+
+    def _use(self, chain: FrameChain) -> None:
+        """Label with `chain` from now on; the fuse stage asks the same chain (votes.chain)."""
+        self.chain = chain
+        self.votes.set_chain(chain)
 
     def _size_subject(self, pos: np.ndarray, pts: list[int]) -> None:
         """Scale the reference once, from the first pelvis frames (the trial is one stature)."""
@@ -117,7 +124,7 @@ class GeometryLabelStage(Stage):
         if len(self._perimeters) >= self.params.scale_frames:  # type: ignore[attr-defined]
             k = float(np.clip(np.median(self._perimeters) / self.ref.pelvis_size(), 0.6, 1.4))
             self.ref.scale = k
-            self.chain = FrameChain(self.ref)
+            self._use(FrameChain(self.ref))
             self._sized = True
             self._perimeters = []
 
@@ -127,15 +134,10 @@ class GeometryLabelStage(Stage):
             return frame
         self._t += 1
         usable = frame.flags == 0
-        pel = pelvis_of(frame) or PelvisEstimate()
-        pts = list(pel.points)
-        if any(i >= frame.n for i in pts):
-            pts = [-1, -1, -1]
+        pts, _ = pelvis_inputs(frame)
         if not self._sized and all(i >= 0 for i in pts):
             self._size_subject(frame.positions.astype(np.float64), pts)
-        carried = pel.positions
-        carried = None if carried is None else np.asarray(carried, dtype=np.float64).reshape(3, 3)
-        now = self.chain.label(frame.positions.astype(np.float64), usable, pts, carried)
+        now = self.chain.label_frame(frame)
         keys = identity_keys(frame.track_ids, frame.ids)
         out = np.full(frame.n, -1, dtype=np.int16)
         strength = np.zeros(frame.n)

@@ -355,3 +355,77 @@ def test_revisions_are_those_of_the_published_labels():
         MS.labels[8],
         "fuse: geometry",
     )
+
+
+class TruthChain:
+    """A stand-in for the geometry's chain: each frame's true labels, calls counted."""
+
+    def __init__(self, tk):
+        self.point_label, self.calls = tk.truth.point_label, 0
+
+    def label_frame(self, frame: Frame) -> np.ndarray:
+        self.calls += 1
+        return self.point_label[frame.ids].astype(np.int16)
+
+
+def test_a_tracklet_born_this_frame_gets_the_geometrys_label_this_frame(take):
+    """Identities the geometry's votes (of frame t - 1) do not hold yet take the chain's
+    answer of frame t as one vote, in frame t: with the LSTM silent, every marker point is
+    labelled from the first frame, also the frame a tracklet is born in; the chain runs only
+    in such frames, and not at all when the geometry has fallen too far behind."""
+    pl = take.truth.point_label
+    frames = [f.evolve(labels=np.full(f.n, -1, np.int16)) for f in lstm_like_frames(take)[:300]]
+    ch = GeometryVotes(history=len(frames) + 1)
+    ch.set_chain(chain := TruthChain(take))
+    stage = fuse_stage(ch)
+    seen: set[int] = set()
+    births = 0
+    for k, f in enumerate(frames):
+        calls = chain.calls
+        out = stage.step(f)
+        truth = pl[f.ids]
+        born = not set(f.ids.tolist()) <= seen
+        births += born and k > 0
+        assert chain.calls - calls == (1 if k == 0 or born else 0)
+        np.testing.assert_array_equal(out.labels[truth >= 0], truth[truth >= 0])
+        assert out.meta["fusion"]["first_votes"] == (
+            int((truth >= 0).sum())
+            if k == 0
+            else int(((truth >= 0) & ~np.isin(f.ids, list(seen))).sum())
+        )
+        seen |= set(f.ids.tolist())
+        # the geometry's votes after this frame, as label_geometry publishes them
+        keys = identity_keys(f.track_ids, f.ids)
+        v = np.zeros((f.n, MS.n_markers), np.float32)
+        v[truth >= 0, truth[truth >= 0]] = 20.0
+        ch.publish(VoteSnapshot.build(f.number, keys, v))
+    assert births >= 3, births  # the take has tracklets born after the first frame
+    # the geometry 12 frames behind: its votes are not used, nor is its chain asked
+    calls = chain.calls
+    out = stage.step(frames[1].evolve(number=frames[-1].number + 12))
+    assert chain.calls == calls and out.meta["fusion"]["lag_frames"] is None
+    assert out.meta["fusion"]["first_votes"] == 0 and (out.labels == -1).all()
+
+
+def test_the_published_labels_keep_up_with_the_geometry_from_the_first_frame():
+    """On a take where the geometry labeller alone is (just) the better of the two, the
+    published labels are not behind it: before the geometry's chain answered in the fuse
+    stage, the points it labelled in its first frame reached the published labels a frame
+    later (h06 float, first 1.5 s: fused 97.300 % against the geometry's 97.333 %)."""
+    from qtm_live.fusion.compare import label_three_ways
+    from qtm_live.synth.sets import HELDOUT_SET
+
+    spec = next(s for s in HELDOUT_SET if s.name == "h06_float")
+    tk = spec.generate()
+    raw = tk.raw.slice_frames(0, 150)
+    got = label_three_ways(
+        raw, Pipeline.from_config(load_pipeline_config(), StageContext(markerset=MS, rate=raw.rate))
+    )
+    truth = tk.truth.point_label[got.point]
+    acc = {
+        k: score(got.frame, got.point, getattr(got, k), truth, label_names=MS.labels)
+        for k in ("lstm", "geometry", "fused")
+    }
+    acc = {k: v.mean_frame_accuracy for k, v in acc.items()}
+    assert acc["geometry"] > acc["lstm"], acc  # the take is one the geometry wins
+    assert acc["fused"] >= acc["geometry"], acc
