@@ -252,9 +252,11 @@ def test_fusion_beats_an_lstm_trained_for_another_marker_placement(take):
     acc = {k: v.mean_frame_accuracy for k, v in s.items()}
     f1 = {k: v.f1 for k, v in s.items()}
     assert acc["fused"] > acc["lstm"] + 0.05, acc
-    # the geometry alone labels the first frame it sees a track in; the fused labels one later
-    assert acc["fused"] >= max(acc["lstm"], acc["geometry"]) - 0.005, acc
-    assert f1["fused"] >= max(f1["lstm"], f1["geometry"]) - 0.005, f1
+    # a track's first frame has the geometry's vote of that frame (98.789 % before, 98.889 %
+    # now, the geometry alone 98.900 %); where the LSTM gave another label at a track's start,
+    # the geometry overrules it only once its votes have built up (a few frames)
+    assert acc["fused"] >= max(acc["lstm"], acc["geometry"]) - 0.0005, acc
+    assert f1["fused"] >= max(f1["lstm"], f1["geometry"]) - 0.0005, f1
     assert s["fused"].label_changes_per_1000 <= max(1.0, 2 * s["geometry"].label_changes_per_1000)
 
 
