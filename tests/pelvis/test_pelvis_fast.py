@@ -113,7 +113,8 @@ def test_a_new_pelvis_is_reported_within_a_few_frames_without_calibration():
     params = PelvisStage.Params(fast_uncal_common_s=0)
     early = run(PelvisStage(params, context=ctx), frames)
     late = run(PelvisStage(params.model_copy(update={"start_common_s": 0.1}), context=ctx), frames)
-    assert first_found(early, truth) <= 3 < 9 <= first_found(late, truth)
+    assert first_found(early, truth) <= 3
+    assert first_found(late, truth) >= 9
 
 
 def test_a_provisional_pelvis_failing_its_full_history_is_dropped_and_banned():
