@@ -19,28 +19,52 @@ from qtm_live.kernels.features import knn_features
 from qtm_live.kernels.geometry import chain_labels
 from qtm_live.kernels.kinematics import kinematics_update
 from qtm_live.kernels.lstm import lstm_cell, tanh32
+from qtm_live.kernels.motion import abnormal_motion, motion_means
+from qtm_live.kernels.outliers import far_outliers, pairwise_sum
 from qtm_live.kernels.rigid import pair_screen
+from qtm_live.kernels.tables import merge_index, push_history, rows_of, touch_rows
 
 __all__ = [
+    "abnormal_motion",
     "assignment_gains",
     "chain_labels",
     "evidence_update",
+    "far_outliers",
     "kinematics_update",
     "knn_features",
     "lstm_cell",
+    "merge_index",
+    "motion_means",
     "pair_screen",
+    "pairwise_sum",
+    "push_history",
+    "rows_of",
     "tanh32",
+    "touch_rows",
     "warm_up",
 ]
 
 
 def warm_up() -> None:
     """Compile or load every kernel now (each on tiny inputs of its real types)."""
-    from qtm_live.kernels import evidence, features, geometry, kinematics, lstm, rigid
+    from qtm_live.kernels import (
+        evidence,
+        features,
+        geometry,
+        kinematics,
+        lstm,
+        motion,
+        outliers,
+        rigid,
+        tables,
+    )
 
     evidence.warm_up()
     features.warm_up()
     geometry.warm_up()
     kinematics.warm_up()
     lstm.warm_up()
+    motion.warm_up()
+    outliers.warm_up()
     rigid.warm_up()
+    tables.warm_up()

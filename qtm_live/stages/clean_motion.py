@@ -22,13 +22,12 @@ import numpy as np
 from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
+from qtm_live.kernels.motion import abnormal_motion, motion_means
 from qtm_live.stages.base import Stage, StageParams, register_stage
 from qtm_live.stitching.history import TrajectoryTable, with_removed
 
 _NAMES = ("velocity", "acceleration", "jerk")
 _REASONS = tuple(f"abnormal {name}" for name in _NAMES)
-# First, second and third backward differences of samples newest-first (rows: v, a, j).
-_DIFFERENCES = np.array([[1.0, -1.0, 0.0, 0.0], [1.0, -2.0, 1.0, 0.0], [1.0, -3.0, 3.0, -1.0]])
 
 
 class CleanMotionParams(StageParams):
@@ -74,7 +73,6 @@ class CleanMotion(Stage):
         self._floors = np.array([p.min_speed_mm_s, p.min_accel_mm_s2, p.min_jerk_mm_s3])
         inv = rate / self._stride  # 1 / dt of the differences
         self._scales = np.array([inv, inv**2, inv**3])
-        self._need = np.array([1, 2, 3]) * self._stride + 1  # consecutive samples each needs
 
     def step(self, frame: Frame) -> Frame:
         number = frame.number
@@ -83,35 +81,27 @@ class CleanMotion(Stage):
             return frame
         t = self.table
         rows = t.update(number, frame.ids[idx], frame.positions.take(idx, axis=0))
-        s = self._stride
-        h = (
-            t["hist"].take(rows, axis=0)[:, ::s].astype(np.float64)
-        )  # samples s frames apart, newest first
-        # Velocity, acceleration, jerk as finite differences of the newest consecutive
-        # samples, all three in one matmul.
-        # Missing samples -> 0 so that a NaN 4th sample does not spoil the velocity (0 * NaN is
-        # NaN in a matmul); which derivatives are valid is decided by `have` below.
-        np.copyto(h, 0.0, where=np.isnan(h))
-        d = _DIFFERENCES @ h
-        inst = np.sqrt(np.add.reduce(d * d, axis=-1)) * self._scales
-        # A derivative needs its oldest sample on the frame it should be (history frames fall
-        # strictly, so the samples between are there too).
-        back = self._need - 1
-        have = t["hist_frame"].take(rows, axis=0)[:, back] == number - back
-        inst *= have  # (finite: the NaNs were zeroed above)
-        total = t["sums"].take(rows, axis=0) + inst
-        t["sums"][rows] = total
-        cnt = t["counts"].take(rows, axis=0) + have
-        t["counts"][rows] = cnt
-        means = total / np.maximum(cnt, 1)
-        means[cnt == 0] = np.nan
-        young = t["count"][rows] < self._fill_frames
-        bad = t["abnormal"][rows]
-        eligible = young & ~bad
+        means, young, bad, test = motion_means(
+            rows,
+            number,
+            self._stride,
+            self._scales,
+            self._floors,
+            self._fill_frames,
+            t["hist"],
+            t["hist_frame"],
+            t["sums"],
+            t["counts"],
+            t["count"],
+            t["abnormal"],
+        )
         # A trajectory is flagged only above the floors: test the profile only when one is.
-        if np.count_nonzero(eligible) and np.count_nonzero(means[eligible] > self._floors):
-            newly, why = self._abnormal(means, ~young)
-            newly &= eligible
+        if test:
+            p: CleanMotionParams = self.params  # type: ignore[assignment]
+            newly, why = abnormal_motion(
+                means, ~young, p.n_sd, p.max_iter, p.min_population, self._floors
+            )
+            newly &= young & ~bad
             if np.count_nonzero(newly):
                 t["abnormal"][rows[newly]] = True
                 t["why"][rows[newly]] = why[newly]
@@ -121,35 +111,3 @@ class CleanMotion(Stage):
         flagged = idx[bad]
         reasons = [_REASONS[w] for w in t["why"][rows[bad]].tolist()]
         return with_removed(frame, self.name, flagged, Flag.ABNORMAL_MOTION, reasons)
-
-    def _abnormal(
-        self, means: np.ndarray, established: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Per trajectory: abnormal in any profile (repeated SD test), and which profile.
-        The three profiles are tested at once (columns of `means`)."""
-        p: CleanMotionParams = self.params  # type: ignore[assignment]
-        valid = np.isfinite(means)
-        x = np.where(valid, means, 0.0)
-        flagged = np.zeros(means.shape, bool)
-        base = valid & established[:, None]
-        # (counts and sums by add.reduce: ndarray.sum/any and count_nonzero with an axis go
-        # through Python code that costs more than the arithmetic on these few dozen values)
-        profile = np.where((np.add.reduce(base, axis=0) >= p.min_population)[None, :], base, valid)
-        for _ in range(p.max_iter):
-            rest = profile & ~flagged
-            cnt = np.add.reduce(rest, axis=0)
-            if not np.count_nonzero(cnt >= p.min_population):
-                break
-            c = np.maximum(cnt, 1)
-            mu = np.add.reduce(np.where(rest, x, 0.0), axis=0) / c
-            sd = np.sqrt(np.add.reduce(np.where(rest, (x - mu) ** 2, 0.0), axis=0) / c)
-            limit = np.maximum(mu + p.n_sd * sd, self._floors)
-            new = valid & ~flagged & (x > limit) & (cnt >= p.min_population)
-            if not np.count_nonzero(new):
-                break
-            flagged |= new
-            if not np.count_nonzero(new & profile):
-                break  # the profile lost no member: the next round would find the same limits
-        out = np.logical_or.reduce(flagged, axis=1)
-        why = np.where(out, flagged.argmax(axis=1), -1).astype(np.int8)
-        return out, why

@@ -22,6 +22,7 @@ import numpy as np
 from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
+from qtm_live.kernels.outliers import far_outliers
 from qtm_live.stages.base import Stage, StageParams, register_stage
 from qtm_live.stitching.history import TrajectoryTable, with_removed
 
@@ -55,22 +56,11 @@ class CleanOutliers(Stage):
         p: CleanOutliersParams = self.params  # type: ignore[assignment]
         self.table = TrajectoryTable.forgetting_after(p.forget_after_s, self.context.rate)
 
-    def _reference(self, pos: np.ndarray, old: np.ndarray, enough_old: bool) -> np.ndarray:
-        p: CleanOutliersParams = self.params  # type: ignore[assignment]
-        if p.reference == "origin":
-            return np.zeros(3)
-        base = pos[old] if enough_old else pos
-        # Median per axis (a sort of a few dozen rows is cheaper than np.median's machinery).
-        srt = np.sort(base, axis=0)
-        k = srt.shape[0]
-        return 0.5 * (srt[(k - 1) // 2] + srt[k // 2])
-
     def step(self, frame: Frame) -> Frame:
         p: CleanOutliersParams = self.params  # type: ignore[assignment]
         idx = frame.usable.nonzero()[0]
         if idx.size == 0:
             return frame
-        pos = frame.positions.take(idx, axis=0).astype(np.float64)
         ids = frame.ids[idx]
         age = np.zeros(idx.size, np.int64)
         has_id = ids >= 0
@@ -79,28 +69,15 @@ class CleanOutliers(Stage):
             age[has_id] = self.table["count"][rows]
         if idx.size < p.min_points:
             return frame
-        old = age >= p.min_age_frames  # long-lived points: mostly markers
-        enough_old = np.count_nonzero(old) >= p.min_points
-        d = np.sqrt(((pos - self._reference(pos, old, enough_old)) ** 2).sum(1))
-        if not np.count_nonzero(d > p.min_distance_mm):
-            return frame  # nothing beyond the floor: nothing can be flagged
-        out = np.zeros(idx.size, bool)
-        profile = old if enough_old else np.ones(idx.size, bool)
-        for _ in range(p.max_iter):
-            rest = d[profile & ~out]
-            if rest.size < p.min_points:
-                break
-            mean = (
-                np.add.reduce(rest) / rest.size
-            )  # by hand: np.mean/np.std cost 3x more on a few dozen values
-            dev = rest - mean
-            limit = mean + p.n_sd * np.sqrt(np.dot(dev, dev) / rest.size)
-            new = ~out & (d > limit) & (d > p.min_distance_mm)
-            if not np.count_nonzero(new):
-                break
-            out |= new
-            if not np.count_nonzero(new & profile):
-                break  # the profile lost no member: the next round would find the same limit
+        out, d = far_outliers(
+            frame.positions.take(idx, axis=0),
+            age >= p.min_age_frames,  # long-lived points: mostly markers
+            p.reference == "body",
+            p.min_points,
+            p.n_sd,
+            p.max_iter,
+            p.min_distance_mm,
+        )
         if not np.count_nonzero(out):
             return frame
         flagged = idx[out]

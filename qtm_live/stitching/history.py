@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from qtm_live.kernels.tables import merge_index, push_history, rows_of, touch_rows
+
 if TYPE_CHECKING:
     from qtm_live.frame import Frame
 
@@ -80,11 +82,7 @@ class TrajectoryTable:
     # -- lookup ----------------------------------------------------------------------
     def rows_of(self, ids: np.ndarray) -> np.ndarray:
         """Row of each id, -1 where the id is unknown."""
-        known = self._sorted_ids
-        if known.size == 0 or ids.size == 0:
-            return np.full(np.shape(ids), -1, np.int64)
-        pos = np.minimum(known.searchsorted(ids), known.size - 1)
-        return np.where(known[pos] == ids, self._order[pos], -1)
+        return rows_of(self._sorted_ids, self._order, np.asarray(ids, np.int64))[0]
 
     def _insert(self, new_ids: np.ndarray, frame_number: int) -> np.ndarray:
         """Append rows for `new_ids` (sorted, unique, unknown); returns their rows. Free rows
@@ -103,15 +101,9 @@ class TrajectoryTable:
         self._store["ids"][self._m : need] = new_ids
         self._store["first"][self._m : need] = frame_number
         self._m = need
-        known = self._sorted_ids
-        if known.size == 0 or new_ids[0] > known[-1]:  # the usual case: ids only grow
-            self._sorted_ids = np.concatenate([known, new_ids])
-            self._order = np.concatenate([self._order, new_rows])
-        else:  # a merge by sorting the few dozen ids (np.insert costs several times more)
-            merged = np.concatenate([known, new_ids])
-            by_id = merged.argsort()
-            self._sorted_ids = merged[by_id]
-            self._order = np.concatenate([self._order, new_rows])[by_id]
+        self._sorted_ids, self._order = merge_index(
+            self._sorted_ids, self._order, new_ids, new_rows
+        )
         return new_rows
 
     def evict(self, frame_number: int) -> np.ndarray:
@@ -147,25 +139,18 @@ class TrajectoryTable:
             self._prev_ids, self._prev_rows = ids.copy(), rows
         c = self._store
         if self.history:
-            hist, hf = c["hist"], c["hist_frame"]
-            if self.history > 1:
-                # (take: a gather of rows of a 2-D/3-D array costs a third of fancy indexing)
-                hist[rows, 1:] = hist.take(rows, axis=0)[:, :-1]
-                hf[rows, 1:] = hf.take(rows, axis=0)[:, :-1]
-            hist[rows, 0] = positions
-            hf[rows, 0] = frame_number
-        c["last"][rows] = frame_number
-        c["count"][rows] += 1
+            push_history(rows, positions, frame_number, c["hist"], c["hist_frame"])
+        touch_rows(rows, frame_number, c["last"], c["count"])
         return rows
 
     def _lookup(self, ids: np.ndarray, frame_number: int) -> np.ndarray:
         """Rows of `ids`, inserting the unknown ones (read-only: it is reused while the
         table's rows do not move)."""
-        rows = self.rows_of(ids)
-        unknown = (rows < 0).nonzero()[0]
-        if unknown.size > 1:
-            unknown = unknown[ids[unknown].argsort()]  # ids are unique: a sort, not np.unique
-        if unknown.size:
+        rows, n_unknown = rows_of(self._sorted_ids, self._order, ids)
+        if n_unknown:
+            unknown = (rows < 0).nonzero()[0]
+            if unknown.size > 1:
+                unknown = unknown[ids[unknown].argsort()]  # ids are unique: a sort, not np.unique
             rows[unknown] = self._insert(ids[unknown], frame_number)
         rows.flags.writeable = False
         return rows
