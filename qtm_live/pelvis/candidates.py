@@ -107,11 +107,17 @@ def find_triangles(
         # A near-equilateral pelvis (waists at the ASIS, a wide subject) leaves the spine vertex
         # to the body template: every vertex choice that passes the tests is a candidate.
         choices += [(spine + 1) % 3, (spine + 2) % 3]
-    out: list[Triangle] = []
-    for spine in choices:
-        out += _passing(shapes, spine, slots, ref, tol, min_common, max_triangles, fast)
-    out.sort(key=lambda tri: tri.cost)
-    return out[:max_triangles]
+    # (cost, spine choice, triangle) of every pass, each choice's best first; a stable sort by
+    # cost then keeps choices in order among equal costs. Only the returned ones are built.
+    passed = [
+        (c, k, i)
+        for k, spine in enumerate(choices)
+        for c, i in _passing(shapes, spine, ref, tol, min_common, max_triangles, fast)
+    ]
+    passed.sort(key=lambda p: p[0])
+    return [
+        _triangle(shapes, choices[k], i, c, slots, min_common) for c, k, i in passed[:max_triangles]
+    ]
 
 
 def _rigid_pairs(
@@ -259,17 +265,16 @@ def _window_shapes(
 def _passing(
     shapes: _Shapes,
     spine: np.ndarray,
-    slots: np.ndarray,
     ref: PelvisReference,
     tol: Tolerances,
     min_common: int,
     max_triangles: int,
     fast: FastMatch | None,
-) -> list[Triangle]:
-    """Step 3: the triangles that pass with `spine` (T,) as the spine vertex of each, best
-    (lowest cost) first."""
+) -> list[tuple[float, int]]:
+    """Step 3: (cost, index into shapes) of the triangles that pass with `spine` (T,) as the
+    spine vertex of each, best (lowest cost) first, at most max_triangles."""
     ang_mean, ang_sd, sides, size = shapes.ang_mean, shapes.ang_sd, shapes.sides, shapes.size
-    n_common, both, verts = shapes.n_common, shapes.both, shapes.verts
+    n_common, verts = shapes.n_common, shapes.verts
     sw, ww = ref.d_spine_waist, ref.d_waists
     m_sp, m_w = ref.angles[0], 0.5 * (ref.angles[1] + ref.angles[2])
     t = np.arange(len(verts))
@@ -318,16 +323,21 @@ def _passing(
         + np.abs(th_sp - m_sp) / tol.spine_angle_deg
         + (np.abs(th_w1 - m_w) + np.abs(th_w2 - m_w)) / tol.waist_angle_deg
     )
-    out = []
-    for i in np.flatnonzero(good)[np.argsort(cost[good])][:max_triangles]:
-        v = verts[i]
-        out.append(
-            Triangle(
-                slots=(int(slots[v[spine[i]]]), int(slots[v[w1[i]]]), int(slots[v[w2[i]]])),
-                cost=float(cost[i]),
-                common_rows=np.flatnonzero(both[:, i]),
-                size=float(size[i, spine[i]]),
-                fast=bool(is_fast[i]),
-            )
-        )
-    return out
+    best = np.flatnonzero(good)[np.argsort(cost[good])][:max_triangles]
+    return list(zip(cost[best].tolist(), best.tolist()))
+
+
+def _triangle(
+    shapes: _Shapes, spine: np.ndarray, i: int, cost: float, slots: np.ndarray, min_common: int
+) -> Triangle:
+    """Triangle i of `shapes` with the spine at vertex spine[i]."""
+    v = shapes.verts[i]
+    s = int(spine[i])
+    w1, w2 = _OTHERS[s]
+    return Triangle(
+        slots=(int(slots[v[s]]), int(slots[v[w1]]), int(slots[v[w2]])),
+        cost=cost,
+        common_rows=np.flatnonzero(shapes.both[:, i]),
+        size=float(shapes.size[i, s]),
+        fast=bool(shapes.n_common[i] < min_common),
+    )

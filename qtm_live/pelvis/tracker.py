@@ -180,6 +180,7 @@ class PelvisTracker:
         self.challenges = 0
         self.identity_lost_t = 0  # the frame since which there has been no identity
         self._fit_axes: np.ndarray | None = None  # body axes of the last body fit's hypotheses
+        self._candidates_of: tuple[int, list] | None = None  # (frame t, this frame's candidates)
         # Per-frame constants, made once (the same expressions the checks used inline).
         self._dt_s = 1.0 / self.cfg.rate
         r = self.ref
@@ -196,6 +197,7 @@ class PelvisTracker:
             else None
         )
         self.motion.scale, self.motion.cfg = ref.scale, cfg
+        self._candidates_of = None
         self._dt_s = 1.0 / cfg.rate
         self._ref_lengths = (ref.d_spine_left, ref.d_spine_right, ref.d_waists)
         if cfg.size_range == (1.0, 1.0):
@@ -456,7 +458,10 @@ class PelvisTracker:
         """Triangles passing algorithm 4, each with whether it passed the majority-axis checks
         of algorithm 5 (True when those are switched off). The verdict is worked out when first
         asked (`_fits` asks only for a candidate that fits a body): the window does not change
-        during a search, so it is the verdict the checks give at any point of it."""
+        during a search, so it is the verdict the checks give at any point of it. Made once a
+        frame: a search and a challenge in the same frame ask for the same candidates."""
+        if self._candidates_of is not None and self._candidates_of[0] == self.t:
+            return self._candidates_of[1]
         tris = find_triangles(
             self.window,
             slots[slots >= 0],
@@ -467,8 +472,11 @@ class PelvisTracker:
             fast=self._fast,
         )
         if not self.cfg.use_majority_axis:
-            return [(t, True) for t in tris]
-        return [(t, _AxisVerdict(self, t)) for t in tris]
+            out: list[tuple[Triangle, _AxisVerdict | bool]] = [(t, True) for t in tris]
+        else:
+            out = [(t, _AxisVerdict(self, t)) for t in tris]
+        self._candidates_of = (self.t, out)
+        return out
 
     def _fits(
         self,
