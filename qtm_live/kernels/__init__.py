@@ -21,7 +21,9 @@ from qtm_live.kernels.kinematics import kinematics_update
 from qtm_live.kernels.lstm import lstm_cell, tanh32
 from qtm_live.kernels.motion import abnormal_motion, motion_means
 from qtm_live.kernels.outliers import far_outliers, pairwise_sum
+from qtm_live.kernels.overlap import overlap_drops
 from qtm_live.kernels.rigid import pair_screen
+from qtm_live.kernels.static import stillness
 from qtm_live.kernels.tables import merge_index, push_history, rows_of, touch_rows
 
 __all__ = [
@@ -35,10 +37,12 @@ __all__ = [
     "lstm_cell",
     "merge_index",
     "motion_means",
+    "overlap_drops",
     "pair_screen",
     "pairwise_sum",
     "push_history",
     "rows_of",
+    "stillness",
     "tanh32",
     "touch_rows",
     "warm_up",
@@ -55,7 +59,9 @@ def warm_up() -> None:
         lstm,
         motion,
         outliers,
+        overlap,
         rigid,
+        static,
         tables,
     )
 
@@ -66,5 +72,7 @@ def warm_up() -> None:
     lstm.warm_up()
     motion.warm_up()
     outliers.warm_up()
+    overlap.warm_up()
     rigid.warm_up()
+    static.warm_up()
     tables.warm_up()

@@ -11,6 +11,7 @@ import numpy as np
 from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
+from qtm_live.kernels.overlap import overlap_drops
 from qtm_live.stages.base import Stage, StageParams, register_stage
 from qtm_live.stitching.history import TrajectoryTable, with_removed
 
@@ -43,32 +44,15 @@ class CleanOverlap(Stage):
             age[has_id] = self.table["count"][rows]
         if usable.size < 2:
             return frame
-        pos = frame.positions.take(usable, axis=0).astype(np.float64)
-        pos -= (
-            pos.sum(0) / usable.size
-        )  # centred (the mean): the expansion below loses no precision
-        sq = (pos * pos).sum(1)
-        d2 = sq[:, None] + sq[None, :] - 2.0 * (pos @ pos.T)  # one matmul, no (n, n, 3) temporary
-        close = d2 < self.params.min_distance_mm**2  # type: ignore[attr-defined]
-        close.ravel()[:: usable.size + 1] = False  # the diagonal (np.fill_diagonal costs more)
-        involved = close.any(axis=1).nonzero()[0]
-        if involved.size == 0:
+        drop = overlap_drops(
+            frame.positions.take(usable, axis=0),
+            frame.residuals[usable],
+            age,
+            self.params.min_distance_mm**2,  # type: ignore[attr-defined]
+        )
+        if drop.size == 0:
             return frame
-        res = frame.residuals[usable].astype(np.float64)
-        res = np.where(res >= 0, res, np.inf)
-        # Best first: longest tracklet, then lowest residual, then lowest index (deterministic).
-        order = involved[np.lexsort((involved, res[involved], -age[involved]))]
-        kept = np.zeros(usable.size, bool)
-        drop = []
-        for i in order:  # only the few points in close pairs
-            if np.count_nonzero(close[i] & kept):
-                drop.append(i)
-            else:
-                kept[i] = True
-        if not drop:
-            return frame
-        drop_idx = usable[np.asarray(drop)]
         reasons = [f"closer than {self.params.min_distance_mm:.1f} mm to a better point"] * len(
             drop
         )  # type: ignore[attr-defined]
-        return with_removed(frame, self.name, drop_idx, Flag.OVERLAP, reasons)
+        return with_removed(frame, self.name, usable[drop], Flag.OVERLAP, reasons)

@@ -23,6 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from qtm_live.frame import Flag, Frame
+from qtm_live.kernels.static import stillness
 from qtm_live.stages.base import Stage, StageParams, register_stage
 from qtm_live.stitching.history import TrajectoryTable, with_removed
 
@@ -95,20 +96,18 @@ class CleanStatic(Stage):
         pos = frame.positions.take(idx, axis=0)
         t = self.table
         rows = t.update(number, frame.ids[idx])  # ages and stillness: no positions kept
-        anchor = t["anchor"].take(
-            rows, axis=0
-        )  # (take: cheaper than fancy indexing for rows of 2-D)
-        moved = ~(((pos - anchor) ** 2).sum(1) <= p.static_radius_mm**2)  # NaN anchor -> moved
-        if np.count_nonzero(moved):
-            r = rows[moved]
-            t["anchor"][r] = pos[moved]
-            t["still_since"][r] = number
-            t["static"][r] = False
-        still_frames = number - t["still_since"][rows] + 1
-        stationary = still_frames >= self._static_frames
-        was_static = t["static"][rows]
-        candidates = stationary & ~was_static
-        if np.count_nonzero(candidates):
+        still_frames, stationary, was_static, any_candidate = stillness(
+            rows,
+            pos,
+            number,
+            np.float32(p.static_radius_mm**2),
+            self._static_frames,
+            t["anchor"],
+            t["still_since"],
+            t["static"],
+        )
+        if any_candidate:  # a point stationary long enough, not flagged yet
+            candidates = stationary & ~was_static
             long_lived = t["count"][rows] >= p.min_age_frames
             moving = long_lived & ~stationary
             n_moving = int(moving.sum())
