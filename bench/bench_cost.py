@@ -6,7 +6,8 @@
   publishing, then the frame message serialised as the WebSocket sink does), on a synthetic
   take with noise topped up to 30 points per frame beside the 21 markers
   (bench_stitch.noisy_stream). This thread's CPU time per frame, median and p99, and each
-  stage's; the geometry cross-check after publishing is timed apart (off the published path).
+  stage's; the geometry cross-check and the stages' work after publishing (the coach's pass
+  figures) are timed apart (off the published path).
 - `qtm-live label` on a 60 s synthetic take (20 s with --quick), run as the command in its own
   process: frames/s of the labelling loop, and start-up (interpreter, imports, checkpoint,
   compiled-kernel caches) as the rest of the command's wall time.
@@ -100,6 +101,11 @@ def published_path(seconds: float) -> dict:
     ctx = StageContext(markerset=ms, rate=rate)
     pipe = Pipeline.from_config(load_pipeline_config(), ctx)
     pipe.reset()
+    # the stages' work after publishing (the coach's pass figures), run where the runtime's
+    # after-publish thread would: timed with the geometry (trees without it run it inline)
+    jobs: list = []
+    if hasattr(pipe, "run_jobs_on"):
+        pipe.run_jobs_on(lambda fn, *args: jobs.append((fn, args)))
     encoder = FrameEncoder(ms.labels)
     names = [s.name for s in pipe.stages]
     per = np.zeros((len(frames), len(names) + 1))
@@ -118,6 +124,9 @@ def published_path(seconds: float) -> dict:
         per[i, -1] = c1 - c0
         total[i] = c1 - c_start
         pipe.observe(f)  # the geometry cross-check: after publishing, its votes feed `fuse`
+        while jobs:
+            fn, args = jobs.pop(0)
+            fn(*args)
         after[i] = tclock() - c1
     ref = measure()
     ref_cpu = reference_cpu()
@@ -133,7 +142,11 @@ def published_path(seconds: float) -> dict:
         "frames": len(frames),
         "points_per_frame": float(np.mean([len(f) for f in frames])),
         "stages": stages,
-        "total": {"median_ms": float(np.median(total)), "p99_ms": float(np.percentile(total, 99))},
+        "total": {
+            "median_ms": float(np.median(total)),
+            "p99_ms": float(np.percentile(total, 99)),
+            "max_ms": float(total.max()),
+        },
         "after_publish": {
             "median_ms": float(np.median(after)),
             "p99_ms": float(np.percentile(after, 99)),
@@ -247,7 +260,7 @@ def print_result(title: str, res: dict) -> None:
     print(
         f"    {'TOTAL (receipt to send)':28s} median {t['median_ms']:.3f} ms = "
         f"{_rel_cpu(rc, t['median_ms'])}  p99 {t['p99_ms']:.3f} ms = {_rel_cpu(rc, t['p99_ms'])}"
-        "   (floors: 2.5 / 5 ms on the 2-core EPYC)"
+        f"  max {t.get('max_ms', float('nan')):.3f} ms   (floors: 2.5 / 5 ms on the 2-core EPYC)"
     )
     a = pp["after_publish"]
     print(

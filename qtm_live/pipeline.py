@@ -107,6 +107,9 @@ class Pipeline:
         self._pending_calibration: tuple[Any, list[Callable[[], None]], dict] | None = None
         self.calibration_switches: list[int] = []  # frame numbers that switched calibration
         self.last_switch_ms: float | None = None  # what the last switch cost this thread
+        # Where a stage's work after publishing runs (see `after_publish`): None, in the stage.
+        self._job_calls: Callable[..., None] | None = None
+        self._job_events: deque[SessionEvent] = deque()  # their events, for the next frame
 
     @staticmethod
     def _key(i: int, stage: Stage) -> str:
@@ -178,6 +181,30 @@ class Pipeline:
         thread's queue, where their frames go too), or back to this thread with None."""
         self._monitor_calls = call
 
+    def run_jobs_on(self, call: Callable[..., None] | None) -> None:
+        """Run the stages' work after publishing (`after_publish`) through `call(fn, *args)`
+        (the after-publish thread's queue, where it is never dropped), or in the stage that
+        asks, as a pipeline does by default (offline, tests), with None."""
+        self._job_calls = call
+
+    def after_publish(self, job: Callable[[], list[SessionEvent]]) -> bool:
+        """Hand a stage's work that may wait until its frame is published (the coach stage's
+        pass figures): whether it was taken. When taken, the events `job` returns are carried
+        by the first frame stepped after it ran; when not, the stage runs it itself."""
+        if self._job_calls is None:
+            return False
+        self._job_calls(self._run_job, job)
+        return True
+
+    def _run_job(self, job: Callable[[], list[SessionEvent]]) -> None:
+        self._job_events.extend(job())
+
+    def job_events(self) -> list[SessionEvent]:
+        """The events of the jobs that ran since the last call (taken: each is returned once).
+        `step` puts them on its frame; the runtime takes the last ones when it stops."""
+        jobs = self._job_events  # appended by the after-publish thread: popleft is atomic
+        return [jobs.popleft() for _ in range(len(jobs))]
+
     def _to_monitors(self, fn: Callable[..., None], *args: Any) -> None:
         if self._monitor_calls is None:
             fn(*args)
@@ -225,6 +252,8 @@ class Pipeline:
         self.frames_processed += 1
         if ended:
             frame = with_events(frame, *ended)
+        if self._job_events:
+            frame = with_events(frame, *self.job_events())
         if switched is not None:
             self.calibration_switches.append(frame.number)
             frame = with_events(frame, SessionEvent("calibration", frame.number, switched))

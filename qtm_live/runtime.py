@@ -385,12 +385,18 @@ class Runtime:
             self.worker = AfterPublishWorker(
                 self.pipeline.observe, self._note_disagreement, maxsize=self.after_publish_queue
             ).start()
+            # the stages' own work after publishing (pass figures) on the same thread, never
+            # dropped (the process worker's child has no copy of the published stages)
+            self.pipeline.run_jobs_on(self.worker.call)
         self.pipeline.run_monitors_on(self.worker.call)
 
     def _stop_worker(self) -> None:
         if self.worker is not None:
             self.pipeline.run_monitors_on(None)
+            self.pipeline.run_jobs_on(None)
             self.worker.close()
+            for event in self.pipeline.job_events():  # a pass that ended just before the stop
+                self.publish_event(event)
 
     def _decode(self, raw) -> Frame | None:
         try:

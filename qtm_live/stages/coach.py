@@ -7,9 +7,17 @@ detector (qtm_live/coaching/passes.py has the rule). When a pass starts the fram
 `SessionEvent("pass_started")`; when it ends, the pass's figures are computed once from the
 buffer (qtm_live/coaching/figures.py) and the frame carries `SessionEvent("pass", end_frame,
 {figures...})`. A pass still open when the take ends is reported by `end_take()`.
+
+The figures take 10-15 ms, more than a frame's budget: in a pipeline that runs work after
+publishing (`Pipeline.after_publish`, the live runtime's after-publish thread) they are
+computed there, from a copy of the pass's samples, and the event comes with a later frame
+(its `frame` still the pass's end frame); otherwise here, on the frame that ended the pass.
 """
 
 from __future__ import annotations
+
+from functools import partial
+from typing import Any
 
 import numpy as np
 from pydantic import Field
@@ -43,6 +51,7 @@ class CoachParams(StageParams):
 class Coach(Stage):
     name = "coach"
     Params = CoachParams
+    pipeline: Any = None  # the Pipeline it runs in (bind_pipeline), None standalone
 
     def reset(self) -> None:
         p: CoachParams = self.params  # type: ignore[assignment]
@@ -63,6 +72,10 @@ class Coach(Stage):
         self._used = 0  # rows written since the buffer was last cleared
         self.passes = 0  # passes reported in this stream
 
+    def bind_pipeline(self, pipeline) -> None:
+        """The pipeline this stage runs in: its pass figures may be computed after publishing."""
+        self.pipeline = pipeline
+
     def step(self, frame: Frame) -> Frame:
         row = self._roles_of(frame)
         seen = int(np.count_nonzero(np.isfinite(row[:PELVIS_ROLES, 0])))
@@ -74,7 +87,8 @@ class Coach(Stage):
 
     def end_take(self) -> list[SessionEvent]:
         """The take ended: report the pass in progress (if long enough); state starts over."""
-        events = [self._event(c) for c in self.detector.end_take()]
+        # (computed here: the caller publishes them now, before a next take's frames)
+        events = [self._event(c, defer=False) for c in self.detector.end_take()]
         self.reset()
         return [e for e in events if e is not None]
 
@@ -108,7 +122,7 @@ class Coach(Stage):
             self._used = 0
         self._buf_start = None
 
-    def _event(self, change: PassStarted | PassEnded) -> SessionEvent | None:
+    def _event(self, change: PassStarted | PassEnded, defer: bool = True) -> SessionEvent | None:
         if isinstance(change, PassStarted):
             return SessionEvent(
                 "pass_started",
@@ -120,5 +134,13 @@ class Coach(Stage):
         n = change.end_frame - change.start_frame + 1
         samples = PassSamples(change.start_frame, self.context.rate, self._buf[:n].copy())
         self.passes += 1
-        data = {"pass": self.passes, "reason": change.reason, **pass_figures(samples).as_dict()}
-        return SessionEvent("pass", change.end_frame, data)
+        job = partial(_pass_event, samples, self.passes, change)
+        if defer and self.pipeline is not None and self.pipeline.after_publish(job):
+            return None
+        return job()[0]
+
+
+def _pass_event(samples: PassSamples, number: int, change: PassEnded) -> list[SessionEvent]:
+    """The "pass" event of pass `number` (the figures: 10-15 ms)."""
+    data = {"pass": number, "reason": change.reason, **pass_figures(samples).as_dict()}
+    return [SessionEvent("pass", change.end_frame, data)]

@@ -133,6 +133,37 @@ def test_pipeline_reports_the_open_pass_when_the_stream_rewinds():
     assert (ev.data["start_frame"], ev.data["end_frame"], ev.data["pass"]) == (650, 950, 2)
 
 
+def test_pass_figures_after_publishing_come_with_a_later_frame_unchanged():
+    """With a pipeline that runs work after publishing (the live after-publish thread), the
+    frame that ends a pass does not wait for its figures: they are computed there and the
+    event, the same as computed in the stage, comes with the first frame after."""
+    from qtm_live.after_publish import AfterPublishWorker
+
+    alone = coach()
+    inline = events_of([alone.step(f) for f in two_pass_take()], "pass")
+    stage = coach()
+    pipe = Pipeline([stage])
+    stage.bind_pipeline(pipe)
+    jobs = []
+    pipe.run_jobs_on(lambda fn, *args: jobs.append((fn, args)))
+    take = two_pass_take()
+    outs = [pipe.step(f) for f in take[:551]]  # the first pass ends at frame 550
+    assert events_of(outs, "pass") == [] and len(jobs) == 1
+    fn, args = jobs.pop()
+    fn(*args)  # the after-publish thread's turn
+    (ev,) = events_of([pipe.step(take[551])], "pass")
+    assert (ev.kind, ev.frame, ev.data) == (inline[0].kind, inline[0].frame, inline[0].data)
+    # on the after-publish worker thread
+    worker = AfterPublishWorker(lambda f: None).start()
+    pipe.run_jobs_on(worker.call)
+    outs = [pipe.step(f) for f in take[552:1151]]  # the second pass ends at frame 1150
+    assert events_of(outs, "pass") == []
+    assert worker.wait_idle(10.0)
+    (ev,) = events_of([pipe.step(take[1151])], "pass")
+    assert (ev.frame, ev.data) == (inline[1].frame, inline[1].data)
+    worker.close()
+
+
 def test_runtime_publishes_the_open_pass_when_the_take_ends():
     from qtm_live.markerset import load_markerset
     from qtm_live.runtime import Runtime
