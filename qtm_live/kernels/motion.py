@@ -150,6 +150,7 @@ def abnormal_motion(
 
 def warm_up() -> None:
     rows = np.zeros(1, np.int64)
+    rows.flags.writeable = False  # as TrajectoryTable's rows are
     f3 = np.ones(3)
     means, young, _, _ = motion_means(
         rows,

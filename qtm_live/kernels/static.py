@@ -49,8 +49,10 @@ def stillness(
 
 
 def warm_up() -> None:
+    rows = np.zeros(1, np.int64)
+    rows.flags.writeable = False  # as TrajectoryTable's rows are
     stillness(
-        np.zeros(1, np.int64),
+        rows,
         np.zeros((1, 3), np.float32),
         1,
         np.float32(100.0),

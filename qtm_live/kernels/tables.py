@@ -90,8 +90,10 @@ def push_history(
 
 def warm_up() -> None:
     rows = np.zeros(1, np.int64)
-    rows_of(rows, rows, rows)
-    merge_index(rows, rows, np.ones(1, np.int64), np.ones(1, np.int64))
+    rows.flags.writeable = False  # as TrajectoryTable's rows are
+    ids = np.zeros(1, np.int64)
+    rows_of(ids, ids, ids)
+    merge_index(ids, ids, np.ones(1, np.int64), np.ones(1, np.int64))
     touch_rows(rows, 1, np.zeros(1, np.int64), np.zeros(1, np.int64))
     push_history(
         rows,
