@@ -20,11 +20,13 @@ from qtm_live.kernels.geometry import chain_labels
 from qtm_live.kernels.kinematics import kinematics_update
 from qtm_live.kernels.lstm import lstm_cell, tanh32
 from qtm_live.kernels.motion import abnormal_motion, motion_means
+from qtm_live.kernels.nearest import nearest_capped
 from qtm_live.kernels.outliers import far_outliers, pairwise_sum
 from qtm_live.kernels.overlap import overlap_drops
 from qtm_live.kernels.rigid import pair_screen
 from qtm_live.kernels.static import stillness
 from qtm_live.kernels.tables import merge_index, push_history, rows_of, touch_rows
+from qtm_live.kernels.triangles import passing_tests
 
 __all__ = [
     "abnormal_motion",
@@ -37,9 +39,11 @@ __all__ = [
     "lstm_cell",
     "merge_index",
     "motion_means",
+    "nearest_capped",
     "overlap_drops",
     "pair_screen",
     "pairwise_sum",
+    "passing_tests",
     "push_history",
     "rows_of",
     "stillness",
@@ -58,11 +62,13 @@ def warm_up() -> None:
         kinematics,
         lstm,
         motion,
+        nearest,
         outliers,
         overlap,
         rigid,
         static,
         tables,
+        triangles,
     )
 
     evidence.warm_up()
@@ -71,8 +77,10 @@ def warm_up() -> None:
     kinematics.warm_up()
     lstm.warm_up()
     motion.warm_up()
+    nearest.warm_up()
     outliers.warm_up()
     overlap.warm_up()
     rigid.warm_up()
     static.warm_up()
     tables.warm_up()
+    triangles.warm_up()

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qtm_live.kernels.triangles import passing_tests
 from qtm_live.pelvis.reductions import dist3, dot3, masked_mean0, masked_std0, norm3
 from qtm_live.pelvis.reference import PelvisReference, cross3
 from qtm_live.pelvis.tolerances import Tolerances
@@ -273,55 +274,33 @@ def _passing(
 ) -> list[tuple[float, int]]:
     """Step 3: (cost, index into shapes) of the triangles that pass with `spine` (T,) as the
     spine vertex of each, best (lowest cost) first, at most max_triangles."""
-    ang_mean, ang_sd, sides, size = shapes.ang_mean, shapes.ang_sd, shapes.sides, shapes.size
-    n_common, verts = shapes.n_common, shapes.verts
-    sw, ww = ref.d_spine_waist, ref.d_waists
-    m_sp, m_w = ref.angles[0], 0.5 * (ref.angles[1] + ref.angles[2])
-    t = np.arange(len(verts))
-    w1, w2 = _OTHERS[spine, 0], _OTHERS[spine, 1]
-    th_sp, th_w1, th_w2 = ang_mean[t, spine], ang_mean[t, w1], ang_mean[t, w2]
-    d1, d2, dw = sides[t, spine, 0], sides[t, spine, 1], sides[t, spine, 2]
-    k = size[t, spine]
-    sw_k, ww_k = sw * k, ww * k
-    good = np.all(ang_sd < tol.sd_angle_deg, axis=1)
-    # Isosceles (thesis): a subject's own asymmetry (waists on the ASIS: up to ~6 degrees
-    # between the waist angles) fails it on some frames; a tight match of that subject's
-    # triangle (below) is tested per waist instead.
-    iso = (np.abs(d1 - d2) < tol.side_mm) & (np.abs(th_w1 - th_w2) < tol.waist_angle_deg)
-    if ref.spine_dominant:
-        good &= th_sp > th_w1 + th_w2
-    # Table 4-2: comparison with the marker set (or calibration) values.
-    good &= np.abs(th_sp - m_sp) < tol.spine_angle_deg
-    good &= (np.abs(th_w1 - m_w) < tol.waist_angle_deg) & (
-        np.abs(th_w2 - m_w) < tol.waist_angle_deg
-    )
-    good &= (
-        (np.abs(d1 - sw_k) < tol.side_mm)
-        & (np.abs(d2 - sw_k) < tol.side_mm)
-        & (np.abs(dw - ww_k) < tol.side_mm)
-    )
-    is_fast = n_common < min_common
-    tight = np.zeros(len(verts), bool)
+    m_w = 0.5 * (ref.angles[1] + ref.angles[2])
+    reference = np.array([ref.d_spine_waist, ref.d_waists, ref.angles[0], m_w])
+    tolerances = np.array([tol.sd_angle_deg, tol.side_mm, tol.waist_angle_deg, tol.spine_angle_deg])
+    short = np.zeros(0)
     if fast is not None:
         # Short history: only a tight match of the subject's own triangle (per waist: the
         # shorter spine-waist side against the shorter calibrated one, and so on).
         lo_ref, hi_ref = sorted((ref.d_spine_left, ref.d_spine_right))
         w_lo_ref, w_hi_ref = sorted((ref.angles[1], ref.angles[2]))
-        tight = (
-            (np.abs(np.minimum(d1, d2) - lo_ref * k) < fast.side_mm)
-            & (np.abs(np.maximum(d1, d2) - hi_ref * k) < fast.side_mm)
-            & (np.abs(dw - ww_k) < fast.side_mm)
-            & (np.abs(th_sp - m_sp) < fast.angle_deg)
-            & (np.abs(np.minimum(th_w1, th_w2) - w_lo_ref) < fast.angle_deg)
-            & (np.abs(np.maximum(th_w1, th_w2) - w_hi_ref) < fast.angle_deg)
-        )
-    # Full history: the thesis tests. Short history: only a tight match (which replaces the
-    # isosceles test at any history length, being the stricter test of the subject's shape).
-    good &= np.where(is_fast, tight, iso | tight)
-    cost = (
-        (np.abs(d1 - sw_k) + np.abs(d2 - sw_k) + np.abs(dw - ww_k)) / tol.side_mm
-        + np.abs(th_sp - m_sp) / tol.spine_angle_deg
-        + (np.abs(th_w1 - m_w) + np.abs(th_w2 - m_w)) / tol.waist_angle_deg
+        short = np.array([fast.side_mm, fast.angle_deg, lo_ref, hi_ref, w_lo_ref, w_hi_ref])
+    # Isosceles (thesis): a subject's own asymmetry (waists on the ASIS: up to ~6 degrees
+    # between the waist angles) fails it on some frames; the tight match of that subject's
+    # triangle is tested per waist instead, and replaces it at any history length; a short
+    # history passes only by the tight match. Then table 4-2, the comparison with the marker
+    # set (or calibration) values (qtm_live/kernels/triangles.py).
+    good, cost = passing_tests(
+        shapes.ang_mean,
+        shapes.ang_sd,
+        shapes.sides,
+        shapes.size,
+        shapes.n_common,
+        spine,
+        reference,
+        tolerances,
+        ref.spine_dominant,
+        min_common,
+        short,
     )
     best = np.flatnonzero(good)[np.argsort(cost[good])][:max_triangles]
     return list(zip(cost[best].tolist(), best.tolist()))

@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from qtm_live.kernels.nearest import nearest_capped
 from qtm_live.pelvis.reductions import mean_last
 from qtm_live.pelvis.reference import PelvisReference, triangle_axes
 
@@ -117,18 +118,8 @@ def _nearest(
     points: np.ndarray, pred: np.ndarray, cap_mm: float, exclude: list[int] | None = None
 ) -> np.ndarray:
     """(h, k) distance from each predicted template marker to the nearest point, capped;
-    the points at indices `exclude` are left out (their distances made infinite).
-
-    Squared distances summed over the coordinate planes (x, then y, then z: the order numpy's
-    sum over a last axis of 3 uses, so the same numbers) rather than by a reduction over that
-    axis, and with the points along the innermost axis: numpy's loops over an innermost axis
-    of 3 cost per element (h * k * n of them) more than the arithmetic."""
-    diff = pred.transpose(2, 0, 1)[..., None] - np.ascontiguousarray(points.T)[:, None, None, :]
-    diff *= diff  # (3, h, k, n)
-    sq = diff[0] + diff[1] + diff[2]
-    if exclude:
-        sq[:, :, exclude] = np.inf
-    return np.minimum(np.sqrt(np.minimum.reduce(sq, axis=2)), cap_mm)
+    the points at indices `exclude` are left out (qtm_live/kernels/nearest.py)."""
+    return nearest_capped(points, pred, cap_mm, np.array(exclude or (), np.int64))
 
 
 def body_fit_scores(
