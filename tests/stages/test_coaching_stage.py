@@ -153,11 +153,13 @@ def test_pass_figures_after_publishing_come_with_a_later_frame_unchanged():
     fn(*args)  # the after-publish thread's turn
     (ev,) = events_of([pipe.step(take[551])], "pass")
     assert (ev.kind, ev.frame, ev.data) == (inline[0].kind, inline[0].frame, inline[0].data)
-    # on the after-publish worker thread
+    # on the after-publish worker thread, paused while frames are labelled (as the runtime does)
     worker = AfterPublishWorker(lambda f: None).start()
     pipe.run_jobs_on(worker.call)
+    worker.pause()
     outs = [pipe.step(f) for f in take[552:1151]]  # the second pass ends at frame 1150
-    assert events_of(outs, "pass") == []
+    assert events_of(outs, "pass") == [] and worker.waiting == 0  # a job, not a frame
+    worker.resume()
     assert worker.wait_idle(10.0)
     (ev,) = events_of([pipe.step(take[1151])], "pass")
     assert (ev.frame, ev.data) == (inline[1].frame, inline[1].data)
