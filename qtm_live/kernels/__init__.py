@@ -20,18 +20,37 @@ from qtm_live.kernels.features import knn_features
 from qtm_live.kernels.geometry import chain_labels
 from qtm_live.kernels.kinematics import kinematics_update
 from qtm_live.kernels.lstm import lstm_cell, tanh32
+from qtm_live.kernels.motion import abnormal_motion, motion_means
+from qtm_live.kernels.nearest import nearest_capped
+from qtm_live.kernels.outliers import far_outliers, pairwise_sum
+from qtm_live.kernels.overlap import overlap_drops
 from qtm_live.kernels.rigid import pair_screen
+from qtm_live.kernels.static import stillness
+from qtm_live.kernels.tables import merge_index, push_history, rows_of, touch_rows
 from qtm_live.kernels.triangle import triangle_axes, world_to_frame
+from qtm_live.kernels.triangles import passing_tests
 
 __all__ = [
+    "abnormal_motion",
     "assignment_gains",
     "chain_labels",
     "evidence_update",
+    "far_outliers",
     "kinematics_update",
     "knn_features",
     "lstm_cell",
+    "merge_index",
+    "motion_means",
+    "nearest_capped",
+    "overlap_drops",
     "pair_screen",
+    "pairwise_sum",
+    "passing_tests",
+    "push_history",
+    "rows_of",
+    "stillness",
     "tanh32",
+    "touch_rows",
     "triangle_axes",
     "warm_up",
     "world_to_frame",
@@ -40,12 +59,34 @@ __all__ = [
 
 def warm_up() -> None:
     """Compile or load every kernel now (each on tiny inputs of its real types)."""
-    from qtm_live.kernels import evidence, features, geometry, kinematics, lstm, rigid, triangle
+    from qtm_live.kernels import (
+        evidence,
+        features,
+        geometry,
+        kinematics,
+        lstm,
+        motion,
+        nearest,
+        outliers,
+        overlap,
+        rigid,
+        static,
+        tables,
+        triangle,
+        triangles,
+    )
 
     evidence.warm_up()
     features.warm_up()
     geometry.warm_up()
     kinematics.warm_up()
     lstm.warm_up()
+    motion.warm_up()
+    nearest.warm_up()
+    outliers.warm_up()
+    overlap.warm_up()
     rigid.warm_up()
+    static.warm_up()
+    tables.warm_up()
     triangle.warm_up()
+    triangles.warm_up()

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qtm_live.kernels.triangles import passing_tests
 from qtm_live.pelvis.reductions import cross3, dist3, dot3, masked_mean0, masked_std0, norm3
 from qtm_live.pelvis.reference import PelvisReference
 from qtm_live.pelvis.tolerances import Tolerances
@@ -107,11 +108,17 @@ def find_triangles(
         # A near-equilateral pelvis (waists at the ASIS, a wide subject) leaves the spine vertex
         # to the body template: every vertex choice that passes the tests is a candidate.
         choices += [(spine + 1) % 3, (spine + 2) % 3]
-    out: list[Triangle] = []
-    for spine in choices:
-        out += _passing(shapes, spine, slots, ref, tol, min_common, max_triangles, fast)
-    out.sort(key=lambda tri: tri.cost)
-    return out[:max_triangles]
+    # (cost, spine choice, triangle) of every pass, each choice's best first; a stable sort by
+    # cost then keeps choices in order among equal costs. Only the returned ones are built.
+    passed = [
+        (c, k, i)
+        for k, spine in enumerate(choices)
+        for c, i in _passing(shapes, spine, ref, tol, min_common, max_triangles, fast)
+    ]
+    passed.sort(key=lambda p: p[0])
+    return [
+        _triangle(shapes, choices[k], i, c, slots, min_common) for c, k, i in passed[:max_triangles]
+    ]
 
 
 def _rigid_pairs(
@@ -259,75 +266,57 @@ def _window_shapes(
 def _passing(
     shapes: _Shapes,
     spine: np.ndarray,
-    slots: np.ndarray,
     ref: PelvisReference,
     tol: Tolerances,
     min_common: int,
     max_triangles: int,
     fast: FastMatch | None,
-) -> list[Triangle]:
-    """Step 3: the triangles that pass with `spine` (T,) as the spine vertex of each, best
-    (lowest cost) first."""
-    ang_mean, ang_sd, sides, size = shapes.ang_mean, shapes.ang_sd, shapes.sides, shapes.size
-    n_common, both, verts = shapes.n_common, shapes.both, shapes.verts
-    sw, ww = ref.d_spine_waist, ref.d_waists
-    m_sp, m_w = ref.angles[0], 0.5 * (ref.angles[1] + ref.angles[2])
-    t = np.arange(len(verts))
-    w1, w2 = _OTHERS[spine, 0], _OTHERS[spine, 1]
-    th_sp, th_w1, th_w2 = ang_mean[t, spine], ang_mean[t, w1], ang_mean[t, w2]
-    d1, d2, dw = sides[t, spine, 0], sides[t, spine, 1], sides[t, spine, 2]
-    k = size[t, spine]
-    sw_k, ww_k = sw * k, ww * k
-    good = np.all(ang_sd < tol.sd_angle_deg, axis=1)
-    # Isosceles (thesis): a subject's own asymmetry (waists on the ASIS: up to ~6 degrees
-    # between the waist angles) fails it on some frames; a tight match of that subject's
-    # triangle (below) is tested per waist instead.
-    iso = (np.abs(d1 - d2) < tol.side_mm) & (np.abs(th_w1 - th_w2) < tol.waist_angle_deg)
-    if ref.spine_dominant:
-        good &= th_sp > th_w1 + th_w2
-    # Table 4-2: comparison with the marker set (or calibration) values.
-    good &= np.abs(th_sp - m_sp) < tol.spine_angle_deg
-    good &= (np.abs(th_w1 - m_w) < tol.waist_angle_deg) & (
-        np.abs(th_w2 - m_w) < tol.waist_angle_deg
-    )
-    good &= (
-        (np.abs(d1 - sw_k) < tol.side_mm)
-        & (np.abs(d2 - sw_k) < tol.side_mm)
-        & (np.abs(dw - ww_k) < tol.side_mm)
-    )
-    is_fast = n_common < min_common
-    tight = np.zeros(len(verts), bool)
+) -> list[tuple[float, int]]:
+    """Step 3: (cost, index into shapes) of the triangles that pass with `spine` (T,) as the
+    spine vertex of each, best (lowest cost) first, at most max_triangles."""
+    m_w = 0.5 * (ref.angles[1] + ref.angles[2])
+    reference = np.array([ref.d_spine_waist, ref.d_waists, ref.angles[0], m_w])
+    tolerances = np.array([tol.sd_angle_deg, tol.side_mm, tol.waist_angle_deg, tol.spine_angle_deg])
+    short = np.zeros(0)
     if fast is not None:
         # Short history: only a tight match of the subject's own triangle (per waist: the
         # shorter spine-waist side against the shorter calibrated one, and so on).
         lo_ref, hi_ref = sorted((ref.d_spine_left, ref.d_spine_right))
         w_lo_ref, w_hi_ref = sorted((ref.angles[1], ref.angles[2]))
-        tight = (
-            (np.abs(np.minimum(d1, d2) - lo_ref * k) < fast.side_mm)
-            & (np.abs(np.maximum(d1, d2) - hi_ref * k) < fast.side_mm)
-            & (np.abs(dw - ww_k) < fast.side_mm)
-            & (np.abs(th_sp - m_sp) < fast.angle_deg)
-            & (np.abs(np.minimum(th_w1, th_w2) - w_lo_ref) < fast.angle_deg)
-            & (np.abs(np.maximum(th_w1, th_w2) - w_hi_ref) < fast.angle_deg)
-        )
-    # Full history: the thesis tests. Short history: only a tight match (which replaces the
-    # isosceles test at any history length, being the stricter test of the subject's shape).
-    good &= np.where(is_fast, tight, iso | tight)
-    cost = (
-        (np.abs(d1 - sw_k) + np.abs(d2 - sw_k) + np.abs(dw - ww_k)) / tol.side_mm
-        + np.abs(th_sp - m_sp) / tol.spine_angle_deg
-        + (np.abs(th_w1 - m_w) + np.abs(th_w2 - m_w)) / tol.waist_angle_deg
+        short = np.array([fast.side_mm, fast.angle_deg, lo_ref, hi_ref, w_lo_ref, w_hi_ref])
+    # Isosceles (thesis): a subject's own asymmetry (waists on the ASIS: up to ~6 degrees
+    # between the waist angles) fails it on some frames; the tight match of that subject's
+    # triangle is tested per waist instead, and replaces it at any history length; a short
+    # history passes only by the tight match. Then table 4-2, the comparison with the marker
+    # set (or calibration) values (qtm_live/kernels/triangles.py).
+    good, cost = passing_tests(
+        shapes.ang_mean,
+        shapes.ang_sd,
+        shapes.sides,
+        shapes.size,
+        shapes.n_common,
+        spine,
+        reference,
+        tolerances,
+        ref.spine_dominant,
+        min_common,
+        short,
     )
-    out = []
-    for i in np.flatnonzero(good)[np.argsort(cost[good])][:max_triangles]:
-        v = verts[i]
-        out.append(
-            Triangle(
-                slots=(int(slots[v[spine[i]]]), int(slots[v[w1[i]]]), int(slots[v[w2[i]]])),
-                cost=float(cost[i]),
-                common_rows=np.flatnonzero(both[:, i]),
-                size=float(size[i, spine[i]]),
-                fast=bool(is_fast[i]),
-            )
-        )
-    return out
+    best = np.flatnonzero(good)[np.argsort(cost[good])][:max_triangles]
+    return list(zip(cost[best].tolist(), best.tolist()))
+
+
+def _triangle(
+    shapes: _Shapes, spine: np.ndarray, i: int, cost: float, slots: np.ndarray, min_common: int
+) -> Triangle:
+    """Triangle i of `shapes` with the spine at vertex spine[i]."""
+    v = shapes.verts[i]
+    s = int(spine[i])
+    w1, w2 = _OTHERS[s]
+    return Triangle(
+        slots=(int(slots[v[s]]), int(slots[v[w1]]), int(slots[v[w2]])),
+        cost=cost,
+        common_rows=np.flatnonzero(shapes.both[:, i]),
+        size=float(shapes.size[i, s]),
+        fast=bool(shapes.n_common[i] < min_common),
+    )
