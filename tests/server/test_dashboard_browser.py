@@ -416,14 +416,19 @@ async def test_dashboard_on_the_running_demo():
             )
             await page.wait_for("Number(document.getElementById('fps').textContent) > 20")
             # the labeller's skips beside the latency, from the stats messages
+            # (after the runtime's first stats: the hub's own, before it, carry no figures)
             skipped = await page.wait_for(
+                "window.qtmLive.stats && window.qtmLive.stats.stats_age_s !== null && "
                 "/^\\d+ \\/s · \\d+ in all$/.test(document.getElementById('skipped').textContent)"
                 " && document.getElementById('skipped').textContent"
             )
-            shed_now = await page.eval("window.qtmLive.stats.dropped_frames.shed")
-            assert 0 <= int(skipped.split()[-3]) <= shed_now, (
-                skipped
-            )  # a stats message may come between
+            stats = await page.eval("JSON.stringify(window.qtmLive.stats)")
+            shed_now = json.loads(stats)["dropped_frames"].get("shed")
+            # a stats message may come between
+            assert shed_now is not None and 0 <= int(skipped.split()[-3]) <= shed_now, (
+                skipped,
+                stats[:600],
+            )
             text = await page.eval("document.body.innerText")
             session = await page.eval("window.qtmLive.session")
             assert session["markers"] and all(name in text for name in session["markers"])
