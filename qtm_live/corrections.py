@@ -6,9 +6,10 @@
 A `Correction` names the point the operator clicked by its trajectory id (the `id` of the
 frame message) in the last frame published. The desk resolves it to the track the stitcher
 gave that point (the stable id across the marker's later joins) and pins the label there:
-`OperatorPins` is read by the stages that decide a track's label (`label_lstm`, `fuse`), where
-an operator pin wins over the network, the geometry and the pelvis stage's pins, and takes
-the label from any other track, until the operator releases it. Pins are track identities of
+`OperatorPins` (one per pipeline: `Pipeline.operator_pins`) is read by the stages that decide
+a track's label (`label_lstm`, `fuse`), where an operator pin wins over the network, the
+geometry and the pelvis stage's pins, and takes the label from any other track, until the
+operator releases it. Pins are track identities of
 one stream: every reset of those stages (a new take, a replay looping) clears them.
 
 Pure: no asyncio, no sockets. The server queues into the inbox on the event loop's thread;
@@ -21,7 +22,7 @@ import logging
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -38,7 +39,6 @@ Action = Literal["assign", "remove", "swap", "release"]
 # dashboard), for reprocessing the recording with hindsight.
 Scope = Literal["from_now_on", "from_shown_frame"]
 ACTIONS: tuple[str, ...] = ("assign", "remove", "swap", "release")
-KEY = "operator_pins"
 MAX_PINS = 256  # a session has tens of markers; older pins are dropped beyond this
 INBOX_SIZE = 32
 OPERATOR = "operator"
@@ -85,20 +85,14 @@ class CorrectionRefused(ValueError):
 class OperatorPins:
     """Track key -> label index the operator fixed (-1: the track must stay unlabelled).
 
-    Shared through `context.extras["operator_pins"]` (`OperatorPins.of(context)`) between the
-    desk and the labelling stages. Empty (the usual case) it costs the stages one truth test."""
+    One per pipeline (`Pipeline.operator_pins`), which hands it to its stages
+    (`Stage.use_operator_pins`); the desk changes it. Empty (the usual case) it costs the
+    stages one truth test."""
 
     def __init__(self, max_pins: int = MAX_PINS):
         self.max_pins = max_pins
         self._pins: dict[int, int] = {}
         self._holder: dict[int, int] = {}  # label -> key pinned to it
-
-    @classmethod
-    def of(cls, context: Any) -> OperatorPins:
-        pins = context.extras.get(KEY)
-        if pins is None:
-            pins = context.extras[KEY] = cls()
-        return pins
 
     def __bool__(self) -> bool:
         return bool(self._pins)

@@ -14,6 +14,11 @@ sinks have the frame, off the latency path; it sees the published frame's measur
 Offline (qtm_live.offline) a caller runs `observe` right after `step`, in order; the live
 runtime hands the monitors to a worker thread (`run_monitors_on`, qtm_live/after_publish.py),
 and then their resets and rate changes are queued to it in order with the frames.
+
+The operator's corrections (qtm_live.corrections) are one `OperatorPins` the pipeline owns
+(`Pipeline.operator_pins`) and hands to every stage it runs (`Stage.use_operator_pins`); the
+runtime's correction desk changes that same object, and the stages that decide a track's
+label (label_lstm, fuse) impose it.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from qtm_live.config_io import load_yaml_model
+from qtm_live.corrections import OperatorPins
 from qtm_live.errors import ConfigError
 from qtm_live.frame import Frame, Status
 from qtm_live.session import SessionEvent, with_events
@@ -107,6 +113,11 @@ class Pipeline:
         self._pending_calibration: tuple[Any, list[Callable[[], None]], dict] | None = None
         self.calibration_switches: list[int] = []  # frame numbers that switched calibration
         self.last_switch_ms: float | None = None  # what the last switch cost this thread
+        # The operator's pins, for the correction desk (qtm_live/commands/_live.py): handed
+        # here, so a pipeline built from stages takes corrections as one from config does.
+        self.operator_pins = OperatorPins()
+        for s in (*self.stages, *self.monitors):
+            s.use_operator_pins(self.operator_pins)
 
     @staticmethod
     def _key(i: int, stage: Stage) -> str:
@@ -125,6 +136,7 @@ class Pipeline:
         # Evidence one stage hands another (the geometry's votes to the fuse stage), wired
         # here where it shows in the config; a monitor feeding a published stage means the
         # monitors change what is published, so offline runs must run them (qtm_live.offline).
+        # (The operator's pins went to every stage in __init__: see `operator_pins`.)
         for i, e in enumerate(config.stages):
             if e.enabled and e.evidence_from is not None:
                 source = next((s for f, s in built if f.stage == e.evidence_from), None)

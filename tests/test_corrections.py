@@ -17,7 +17,7 @@ from qtm_live.corrections import (
 )
 from qtm_live.frame import Flag, Frame, Status
 from qtm_live.markerset import load_markerset
-from qtm_live.pipeline import Pipeline, load_pipeline_config
+from qtm_live.pipeline import Pipeline, PipelineConfig, StageEntry, load_pipeline_config
 from qtm_live.runtime import Runtime
 from qtm_live.session import Revision, SessionEvent
 from qtm_live.stages.base import StageContext
@@ -154,6 +154,23 @@ def test_nothing_to_correct_before_the_first_frame_and_a_full_inbox():
     assert not out.applied and "no frame has been labelled yet" in out.reason
 
 
+def test_the_pipeline_hands_its_pins_to_the_stage_that_labels():
+    # fuse clears the pins it holds when it starts over: so a reset clears the pipeline's
+    # pins only if fuse holds that very object, and one pipeline's pins are not another's
+    cfg = PipelineConfig(stages=[StageEntry(stage="clean_invalid"), StageEntry(stage="fuse")])
+    pipe = Pipeline.from_config(cfg, StageContext(markerset=MS))
+    other = Pipeline.from_config(cfg, StageContext(markerset=MS))
+    pipe.operator_pins.pin(5, L["LKNEE"])
+    other.operator_pins.pin(5, L["LKNEE"])
+    pipe.reset()
+    assert not pipe.operator_pins
+    assert other.operator_pins.get(5) == L["LKNEE"]
+    passthrough = Pipeline.from_config(PipelineConfig(), StageContext(markerset=MS))
+    passthrough.operator_pins.pin(5, L["LKNEE"])
+    passthrough.reset()  # no stage decides labels: nothing clears them
+    assert passthrough.operator_pins.get(5) == L["LKNEE"]
+
+
 class Collect:
     """A Sink that keeps what it is given."""
 
@@ -191,7 +208,7 @@ def test_the_live_pipeline_keeps_corrections_through_later_joins():
     pipe = Pipeline.from_config(load_pipeline_config(), ctx)
     sink = Collect()
     desk = CorrectionDesk(
-        MS, OperatorPins.of(ctx), CorrectionInbox(), feedback=pipe.label_feedback()
+        MS, pipe.operator_pins, CorrectionInbox(), feedback=pipe.label_feedback()
     )  # as qtm_live/commands/_live.py builds it
     rt = Runtime(pipe, [sink], MS, after_publish="inline", corrections=desk)
     replies: list[Outcome] = []

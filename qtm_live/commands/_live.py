@@ -15,7 +15,7 @@ import signal
 from dataclasses import dataclass, field
 from typing import Any
 
-from qtm_live.corrections import CorrectionDesk, CorrectionInbox, OperatorPins
+from qtm_live.corrections import CorrectionDesk, CorrectionInbox
 from qtm_live.errors import QtmLiveError
 from qtm_live.pipeline import Pipeline
 from qtm_live.runtime import Runtime
@@ -77,10 +77,10 @@ class LiveApp:
         self.sinks: list[Sink] = []
         self._tasks: list[asyncio.Task] = []
         # Operator corrections: the WebSocket server queues, the runtime applies them before
-        # a frame, and the labelling stages read the pins from the context (qtm_live.corrections).
+        # a frame, and the labelling stages impose the pipeline's pins (qtm_live.corrections).
         self.corrections = CorrectionDesk(
             context.markerset,
-            OperatorPins.of(context),
+            pipeline.operator_pins,
             CorrectionInbox(),
             feedback=pipeline.label_feedback(),
         )

@@ -31,6 +31,7 @@ from qtm_live.markerset import MarkerSet, load_markerset
 from qtm_live.session import SessionEvent
 
 if TYPE_CHECKING:
+    from qtm_live.corrections import OperatorPins
     from qtm_live.stitching.feedback import StitchFeedback
 
 
@@ -95,6 +96,11 @@ class Stage(ABC):
         """After each frame, hand this stage's labels to `feedback` (an earlier stage's
         `feedback_from`); a stage that gives none says so."""
         raise ConfigError(f"stage {self.name} has no labels to feed back")
+
+    def use_operator_pins(self, pins: OperatorPins) -> None:
+        """Take the operator's pins (`qtm_live.corrections`), the one set the pipeline's
+        correction desk changes (`Pipeline.operator_pins`): the stages that decide a track's
+        label keep them; the others need none."""
 
     def on_rate_change(self, rate: float) -> None:
         """The source's frame rate changed (new take): default is to start over."""

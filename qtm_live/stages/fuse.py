@@ -55,6 +55,7 @@ class FuseStage(Stage):
 
     def __init__(self, params=None, *, context=None):
         self.votes: GeometryVotes | None = None
+        self._operator = OperatorPins()  # the operator's corrections: the pipeline's
         super().__init__(params, context=context)
 
     def connect(self, source: Stage) -> None:
@@ -63,6 +64,10 @@ class FuseStage(Stage):
         if not isinstance(votes, GeometryVotes):
             raise ConfigError(f"fuse: stage {source.name!r} publishes no geometry votes")
         self.votes = votes
+
+    def use_operator_pins(self, pins: OperatorPins) -> None:
+        """Impose the operator's corrections in `pins` (wired by the Pipeline)."""
+        self._operator = pins
 
     def reset(self) -> None:
         ms = self.context.markerset
@@ -73,7 +78,6 @@ class FuseStage(Stage):
         # The first frame number of this stream: votes of older frames are another stream's
         # (live, the worker may still publish a few of those after the pipeline reset).
         self._start: int | None = None
-        self._operator = OperatorPins.of(self.context)  # the operator's corrections
         self._operator.clear()  # track keys of the last stream mean nothing in the next
 
     def _pinned(self, frame: Frame, usable: np.ndarray, whole: bool) -> list[int]:

@@ -111,11 +111,16 @@ class LabelLstm(Stage):
         super_init = super().__init__
         self._ckpt: Checkpoint | None = None
         self._feedback: StitchFeedback | None = None  # wired by Pipeline.from_config
+        self._operator = OperatorPins()  # the operator's corrections: the pipeline's
         super_init(params, context=context)
 
     def feed_labels_to(self, feedback: StitchFeedback) -> None:
         """After each frame, give `feedback` (the stitcher's) the labels of its tracks."""
         self._feedback = feedback
+
+    def use_operator_pins(self, pins: OperatorPins) -> None:
+        """Impose the operator's corrections in `pins` (wired by the Pipeline)."""
+        self._operator = pins
 
     # -- setup -----------------------------------------------------------------------------
     def _load(self) -> None:
@@ -191,7 +196,6 @@ class LabelLstm(Stage):
         self._steps = 0
         self.alignment_source = "none"
         self._challenges = 0  # pelvis identities replaced, as last seen in the pelvis meta
-        self._operator = OperatorPins.of(self.context)  # the operator's corrections
         self._operator.clear()  # track keys of the last stream mean nothing in the next
 
     # -- helpers ---------------------------------------------------------------------------
