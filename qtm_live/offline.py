@@ -79,7 +79,7 @@ def label_recording(
                 disagreements.append(float(dis["fraction"]))
         rows_f.append(np.full(len(frame), i, np.int32))
         rows_p.append(frame.ids.astype(np.int32))
-        lab, conf = _labels_for_inputs(frame, out)
+        lab, conf = labels_for_inputs(frame, out)
         rows_l.append(lab)
         rows_c.append(conf)
         if keep_positions:
@@ -107,9 +107,10 @@ def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
 
-def _labels_for_inputs(inp: Frame, out: Frame) -> tuple[np.ndarray, np.ndarray]:
-    """Labels of the input points, found in the output by source id (stages may reorder
-    points or append predicted/reconstructed ones, which carry no input id)."""
+def labels_for_inputs(inp: Frame, out: Frame) -> tuple[np.ndarray, np.ndarray]:
+    """Labels (and confidences) of the input points, found in the output by source id
+    (stages may reorder points or append predicted/reconstructed ones, which carry no input
+    id); -1 (and 0) where not found."""
     measured = (out.status == Status.MEASURED) & (out.ids >= 0)
     ids_out = out.ids[measured]
     lab_out = out.labels[measured]
@@ -127,6 +128,15 @@ def _labels_for_inputs(inp: Frame, out: Frame) -> tuple[np.ndarray, np.ndarray]:
         lab[hit] = lab_out[order][pos[hit]]
         conf[hit] = conf_out[order][pos[hit]]
     return lab, conf
+
+
+def stage_labels_for_inputs(inp: Frame, out: Frame, labels: np.ndarray | None) -> np.ndarray:
+    """One labeller's `labels` (a stage's meta, e.g. `lstm_labels`, for the first len(labels)
+    points of `out`) as labels of `inp`'s points; all -1 for None."""
+    if labels is None:
+        return np.full(inp.n, -1, np.int16)
+    head = out.select(np.arange(out.n) < len(labels))
+    return labels_for_inputs(inp, head.evolve(labels=labels))[0]
 
 
 def write_assignments_csv(path: str | Path, a: Assignments, labels: list[str]) -> None:

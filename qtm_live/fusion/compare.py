@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qtm_live.c3dio import Recording, recording_frames
-from qtm_live.frame import Frame
-from qtm_live.offline import _labels_for_inputs
+from qtm_live.offline import labels_for_inputs, stage_labels_for_inputs
 from qtm_live.pipeline import Pipeline
 
 
@@ -33,14 +32,6 @@ class ThreeWay:
     seconds: float = 0.0
 
 
-def _relabelled(inp: Frame, out: Frame, labels: np.ndarray | None) -> np.ndarray:
-    """`labels` (for the first len(labels) points of `out`) as labels of `inp`'s points."""
-    if labels is None:
-        return np.full(inp.n, -1, np.int16)
-    head = out.select(np.arange(out.n) < len(labels))
-    return _labels_for_inputs(inp, head.evolve(labels=labels))[0]
-
-
 def label_three_ways(rec: Recording, pipeline: Pipeline) -> ThreeWay:
     """Run `rec` through `pipeline` (fuse stage and after-publish geometry stage included)."""
     import time
@@ -55,11 +46,15 @@ def label_three_ways(rec: Recording, pipeline: Pipeline) -> ThreeWay:
         watched = pipeline.observe(out)
         cols["frame"].append(np.full(frame.n, i, np.int32))
         cols["point"].append(frame.ids.astype(np.int32))
-        cols["fused"].append(_labels_for_inputs(frame, out)[0])
-        cols["lstm"].append(_relabelled(frame, out, out.meta.get("lstm_labels", out.labels)))
+        cols["fused"].append(labels_for_inputs(frame, out)[0])
+        cols["lstm"].append(
+            stage_labels_for_inputs(frame, out, out.meta.get("lstm_labels", out.labels))
+        )
         geo = None if watched is None else watched.meta.get("geometry_labels")
         cols["geometry"].append(
-            _relabelled(frame, watched, geo) if geo is not None else np.full(frame.n, -1, np.int16)
+            stage_labels_for_inputs(frame, watched, geo)
+            if geo is not None
+            else np.full(frame.n, -1, np.int16)
         )
     seconds = time.perf_counter() - t0
     cat = {k: np.concatenate(v) if v else np.zeros(0, np.int32) for k, v in cols.items()}

@@ -14,9 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from qtm_live.c3dio import Recording, recording_frames
-from qtm_live.fusion.compare import _relabelled
 from qtm_live.markerset import MarkerSet
-from qtm_live.offline import _labels_for_inputs
+from qtm_live.offline import labels_for_inputs, stage_labels_for_inputs
 from qtm_live.pipeline import Pipeline
 from qtm_live.recording.layout import recorded_timing
 
@@ -37,7 +36,7 @@ class Evidence:
 
 def _input_track_ids(inp, out) -> np.ndarray:
     """Track ids of `inp`'s points, found among `out`'s measured points by source id (as
-    qtm_live.offline._labels_for_inputs finds labels; -1 where not found)."""
+    qtm_live.offline.labels_for_inputs finds labels; -1 where not found)."""
     from qtm_live.frame import Status
 
     measured = (out.status == Status.MEASURED) & (out.ids >= 0)
@@ -96,11 +95,13 @@ def run_pipeline(rec: Recording, pipeline: Pipeline) -> dict[str, np.ndarray]:
     for i, cols, frame in stream_frames(rec):
         out = pipeline.step(frame)
         watched = pipeline.observe(out)
-        got["fused"][i, cols] = _labels_for_inputs(frame, out)[0]
-        got["lstm"][i, cols] = _relabelled(frame, out, out.meta.get("lstm_labels", out.labels))
+        got["fused"][i, cols] = labels_for_inputs(frame, out)[0]
+        got["lstm"][i, cols] = stage_labels_for_inputs(
+            frame, out, out.meta.get("lstm_labels", out.labels)
+        )
         geo = None if watched is None else watched.meta.get("geometry_labels")
         if geo is not None:
-            got["geometry"][i, cols] = _relabelled(frame, watched, geo)
+            got["geometry"][i, cols] = stage_labels_for_inputs(frame, watched, geo)
         track[i, cols] = _input_track_ids(frame, out)
     return {**got, "track": track}
 

@@ -35,7 +35,7 @@ def record_session(path, raw, markerset, checkpoint=None) -> np.ndarray:
     pipeline = Pipeline.from_config(load_pipeline_config(), ctx)
     event = SessionEvent("session", frame=raw.first_frame, data={"source": "test"}, wall_time=START)
     from qtm_live.c3dio import recording_frames
-    from qtm_live.offline import _labels_for_inputs
+    from qtm_live.offline import labels_for_inputs
     from qtm_live.recording.session_writer import SessionFiles
     from qtm_live.session import SessionInfo
 
@@ -49,7 +49,7 @@ def record_session(path, raw, markerset, checkpoint=None) -> np.ndarray:
         out = pipeline.step(frame)
         pipeline.observe(out)
         files.add_published(out)
-        live[i, frame.ids] = _labels_for_inputs(frame, out)[0]
+        live[i, frame.ids] = labels_for_inputs(frame, out)[0]
     files.close("test", START + raw.n_frames / raw.rate)
     return live
 

@@ -216,13 +216,13 @@ def test_offline_runs_the_geometry_and_equals_the_live_runtime(take):
         ctx.markerset,
         after_publish="inline",
     )
-    from qtm_live.offline import _labels_for_inputs
+    from qtm_live.offline import labels_for_inputs
 
     live = []
     for f in recording_frames(raw):
         out = rt.handle_frame(f)
         rt.observe(out)
-        live.append(_labels_for_inputs(f, out)[0])
+        live.append(labels_for_inputs(f, out)[0])
     np.testing.assert_array_equal(np.concatenate(live), offline.label)
     # and the benchmark's three-way run publishes the same labels
     from qtm_live.fusion.compare import label_three_ways
