@@ -5,19 +5,12 @@ read-only. A runtime (pass-through pipeline, the real CorrectionDesk) labels the
 
 from __future__ import annotations
 
-import asyncio
 import base64
-import contextlib
 
 import pytest
 
-from qtm_live.corrections import CorrectionDesk, CorrectionInbox, OperatorPins
 from qtm_live.markerset import load_markerset
-from qtm_live.pipeline import Pipeline
-from qtm_live.runtime import Runtime
-from qtm_live.session import SessionInfo
-from qtm_live.stages.passthrough import PassThrough
-from server.app import StreamServer
+from tests.server.support import corrections_live
 from tests.server.test_dashboard_browser import OUTPUT, chromium, chromium_binary, swimmer_frames
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
@@ -25,28 +18,8 @@ MS = load_markerset()
 TOKEN = "t0ken"
 
 
-@contextlib.asynccontextmanager
-async def labelled_stream(token: str | None):
-    inbox = CorrectionInbox()
-    server = StreamServer("127.0.0.1", 0, token=token, corrections=inbox)
-    await server.start()
-    desk = CorrectionDesk(MS, OperatorPins(), inbox)
-    rt = Runtime(Pipeline([PassThrough()]), [server.sink], MS, corrections=desk)
-    server.sink.on_session(SessionInfo(markerset=MS, rate=100.0, source="synthetic test swimmer"))
-
-    async def feed() -> None:
-        for frame in swimmer_frames(MS):
-            rt.handle_frame(frame)
-            await asyncio.sleep(0.01)
-
-    task = asyncio.create_task(feed())
-    try:
-        yield server, desk
-    finally:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
-        await server.close()
+def labelled_stream(token: str | None):
+    return corrections_live(MS, swimmer_frames(MS), token, "synthetic test swimmer")
 
 
 async def click(page, at: dict) -> None:

@@ -6,7 +6,6 @@ on, and an accepted one applied by the runtime and seen by every client."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import time
 from typing import Any
@@ -16,15 +15,10 @@ import pytest
 from websockets.asyncio.client import connect
 from websockets.exceptions import InvalidStatus
 
-from qtm_live.corrections import CorrectionDesk, CorrectionInbox, OperatorPins
 from qtm_live.frame import Frame
 from qtm_live.markerset import load_markerset
-from qtm_live.pipeline import Pipeline
-from qtm_live.runtime import Runtime
-from qtm_live.session import SessionInfo
-from qtm_live.stages.passthrough import PassThrough
-from server.app import StreamServer
 from server.schemas import validate_message
+from tests.server.support import corrections_live
 
 pytestmark = pytest.mark.timeout(60)
 MS = load_markerset()
@@ -45,29 +39,9 @@ def frame(k: int) -> Frame:
     )
 
 
-@contextlib.asynccontextmanager
-async def live(token: str | None):
+def live(token: str | None):
     """A StreamServer with its corrections inbox, and a runtime labelling at 100 Hz."""
-    inbox = CorrectionInbox()
-    server = StreamServer("127.0.0.1", 0, token=token, corrections=inbox)
-    await server.start()
-    desk = CorrectionDesk(MS, OperatorPins(), inbox)
-    rt = Runtime(Pipeline([PassThrough()]), [server.sink], MS, corrections=desk)
-    server.sink.on_session(SessionInfo(markerset=MS, rate=100.0, source="test"))
-
-    async def feed() -> None:
-        for k in range(1, 100_000):
-            rt.handle_frame(frame(k))
-            await asyncio.sleep(0.01)
-
-    task = asyncio.create_task(feed())
-    try:
-        yield server, desk
-    finally:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
-        await server.close()
+    return corrections_live(MS, (frame(k) for k in range(1, 100_000)), token, "test")
 
 
 async def next_of(ws, type_: str, timeout: float = 5.0, **match: Any) -> dict:
