@@ -96,6 +96,18 @@ def _stop(procs: list[subprocess.Popen]) -> None:
             p.kill()
 
 
+def _start_client(
+    ws_port: int, got_file: Path, connected: Path, procs: list[subprocess.Popen]
+) -> subprocess.Popen:
+    """The dashboard client peer on the stream at `ws_port`, added to `procs` (stopped with
+    them), returned once it has connected (it writes the time it did to `connected`)."""
+    url = f"ws://127.0.0.1:{ws_port}/stream"
+    client = subprocess.Popen([sys.executable, PEERS, "client", url, str(got_file), str(connected)])
+    procs.append(client)
+    _wait_for(lambda: connected.exists() and connected.read_text(), 60, "client", [client])
+    return client
+
+
 def _sample_rss(pid: int, until, samples: list[tuple[int, float]]) -> None:
     while not until():
         rss = _rss_mb(pid)
@@ -168,18 +180,7 @@ def run_scenario(
             )
         procs.append(labeller)
         ws_port = _wait_for(lambda: _dashboard_port(log), 120, "labeller start", [labeller])
-        client = subprocess.Popen(
-            [
-                sys.executable,
-                PEERS,
-                "client",
-                f"ws://127.0.0.1:{ws_port}/stream",
-                str(got_file),
-                str(connected),
-            ]
-        )
-        procs.append(client)
-        _wait_for(lambda: connected.exists() and connected.read_text(), 60, "client", [client])
+        client = _start_client(ws_port, got_file, connected, procs)
         rss: list[tuple[int, float]] = []
         _sample_rss(labeller.pid, lambda: replay.poll() is not None, rss)
         labeller.wait(60)
@@ -238,18 +239,7 @@ def run_demo(seconds: float, busy: int, tmp: Path) -> dict:
             )
         procs.append(demo)
         ws_port = _wait_for(lambda: _dashboard_port(log), 120, "demo start", [demo])
-        client = subprocess.Popen(
-            [
-                sys.executable,
-                PEERS,
-                "client",
-                f"ws://127.0.0.1:{ws_port}/stream",
-                str(got_file),
-                str(connected),
-            ]
-        )
-        procs.append(client)
-        _wait_for(lambda: connected.exists() and connected.read_text(), 60, "client", [client])
+        client = _start_client(ws_port, got_file, connected, procs)
         rss: list[tuple[int, float]] = []
         t_end = time.monotonic() + WARM_UP_S + seconds
         _sample_rss(demo.pid, lambda: time.monotonic() > t_end, rss)
