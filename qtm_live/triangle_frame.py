@@ -35,16 +35,22 @@ def _batch(arrays: list[np.ndarray]) -> tuple[tuple[int, ...], list[np.ndarray]]
     return shape[:-1], [np.ascontiguousarray(a).reshape(-1, 3) for a in arrays]
 
 
+def _per_triangle(one, many, tail: tuple[int, int], apex, left, right) -> np.ndarray:
+    """`one(a, l, r, MIN_LENGTH)` for a single triangle, else `many` over the batch into a
+    (..., *tail) array."""
+    a, lt, rt = corners = _corners(apex, left, right)
+    if a.shape == lt.shape == rt.shape == (3,):
+        return one(a, lt, rt, MIN_LENGTH)
+    lead, (a, lt, rt) = _batch(corners)
+    out = np.empty((*lead, *tail))
+    many(a, lt, rt, MIN_LENGTH, out.reshape(-1, *tail))
+    return out
+
+
 def triangle_axes(apex: ArrayLike, left: ArrayLike, right: ArrayLike) -> np.ndarray:
     """(..., 3, 3) axes (columns x, y, z) of the triangle(s) with corners (..., 3); NaN where
     degenerate (see the module docstring)."""
-    a, lt, rt = corners = _corners(apex, left, right)
-    if a.shape == lt.shape == rt.shape == (3,):
-        return _k.one_triangle_axes(a, lt, rt, MIN_LENGTH)
-    lead, (a, lt, rt) = _batch(corners)
-    out = np.empty((*lead, 3, 3))
-    _k.triangle_axes(a, lt, rt, MIN_LENGTH, out.reshape(-1, 3, 3))
-    return out
+    return _per_triangle(_k.one_triangle_axes, _k.triangle_axes, (3, 3), apex, left, right)
 
 
 def world_to_frame(axes: ArrayLike, origin: ArrayLike) -> np.ndarray:
@@ -64,13 +70,7 @@ def world_to_frame(axes: ArrayLike, origin: ArrayLike) -> np.ndarray:
 def waist_frame(apex: ArrayLike, left: ArrayLike, right: ArrayLike) -> np.ndarray:
     """(..., 4, 4) world -> the triangle's frame with its origin at the waist midpoint (the
     frame the LSTM labeller sees its points in); NaN where the triangle is degenerate."""
-    a, lt, rt = corners = _corners(apex, left, right)
-    if a.shape == lt.shape == rt.shape == (3,):
-        return _k.one_waist_frame(a, lt, rt, MIN_LENGTH)
-    lead, (a, lt, rt) = _batch(corners)
-    out = np.empty((*lead, 4, 4))
-    _k.waist_frames(a, lt, rt, MIN_LENGTH, out.reshape(-1, 4, 4))
-    return out
+    return _per_triangle(_k.one_waist_frame, _k.waist_frames, (4, 4), apex, left, right)
 
 
 def apply(t: np.ndarray, points: ArrayLike) -> np.ndarray:
