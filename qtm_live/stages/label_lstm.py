@@ -37,7 +37,7 @@ ankle's label is caught by its distance to the knee, and a missing shank label c
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -100,6 +100,25 @@ def _resolve_checkpoint(ref, param: str | None) -> Checkpoint:
     if key not in _CKPT_CACHE:
         _CKPT_CACHE[key] = load_checkpoint(path)
     return _CKPT_CACHE[key]
+
+
+class _Usable(NamedTuple):
+    """A frame's usable points: their indices, whether that is every point (then no gathers
+    or scatters), their keys and positions, and the frame's point count."""
+
+    idx: np.ndarray
+    whole: bool
+    keys: np.ndarray
+    positions: np.ndarray
+    n: int
+
+    def scatter(self, values: np.ndarray, fill, dtype) -> np.ndarray:
+        """Per-usable-point `values` as per-point values of the frame (`fill` elsewhere)."""
+        if self.whole:
+            return values
+        out = np.full(self.n, fill, dtype=dtype)
+        out[self.idx] = values
+        return out
 
 
 @register_stage
@@ -247,56 +266,18 @@ class LabelLstm(Stage):
 
     # -- the step --------------------------------------------------------------------------
     def step(self, frame: Frame) -> Frame:
-        ckpt = self._ckpt
-        assert ckpt is not None
+        """One frame: the network's evidence per usable point, the assignment, the checks and
+        fill, the operator's corrections, then the revisions and the labelled frame."""
         p: LabelLstmParams = self.params  # type: ignore[assignment]
-        cfg = ckpt.cfg
         self._count += 1
-        n = len(frame.positions)
-        usable = frame.flags == 0
-        uidx = usable.nonzero()[0]
-        # every point usable (the common frame): the usable subset is the frame itself, so
-        # the gathers into it and the scatters back are skipped
-        whole = len(uidx) == n
-        if whole:
-            tid, upos = frame.track_ids, frame.positions
-            keys = np.where(tid >= 0, tid, -(frame.ids + 2))
-        else:
-            tid, upos = frame.track_ids[uidx], frame.positions[uidx]
-            keys = np.where(tid >= 0, tid, -(frame.ids[uidx] + 2))
-        t, pinned_all = self._align(frame, uidx)
-        stride = self._stride()
-        if t is not None and self._phase is None:
-            self._phase = self._count
-        if t is not None and (self._count - self._phase) % stride == 0:
-            # step the LSTM on the training-rate grid (every other frame at 200 Hz): the
-            # network's dynamics and the velocity features are those of 100 Hz; the grid
-            # starts at the first aligned frame, so that frame is labelled at any rate
-            self._steps += 1
-            pos = triangle_frame.apply(t, upos)
-            # kinematics in the world frame: relative speed magnitudes do not depend on the
-            # frame, and this way the body frame's jitter does not enter them
-            vel, acc = self._kin.update(keys, upos, self._steps, stride / self.context.rate)
-            feats = frame_features(pos, vel, acc, cfg.k, ckpt.normaliser, cfg.five_input)
-            prob = self._lstm.step(keys, feats)
-            mlp, w = self._evidence.add_mean(keys, prob)
-        else:
-            mlp, w = self._evidence.mean_logp(keys)
-        rows, new = self._slots.rows(keys)
-        if self._slots.capacity > len(self._label):
-            grow = self._slots.capacity - len(self._label)
-            self._label = np.concatenate([self._label, np.full(grow, -1, np.int64)])
-            self._last_seen = np.concatenate([self._last_seen, np.zeros(grow, np.int64)])
-            self._row_key = np.concatenate([self._row_key, np.zeros(grow, np.int64)])
-        if new.any():
-            # a row changes hands only when a new key gets it
-            self._label[rows[new]] = -1
-            self._row_key[rows[new]] = keys[new]
-        current = self._label.take(rows)
+        u = self._usable(frame)
+        t, pinned_all = self._align(frame, u.idx)
+        mlp, w = self._evidence_of(t, u)
+        rows, current = self._rows_for(u.keys)
+        pinned_u = pinned_all if u.whole else pinned_all[u.idx]
         ops = self._operator
-        pinned_u = pinned_all if whole else pinned_all[uidx]
         if ops:  # operator pins win over the pelvis stage's
-            pinned_u = ops.merge(keys, pinned_u)
+            pinned_u = ops.merge(u.keys, pinned_u)
         lab_u, conf_u = assign_labels(
             mlp,
             w,
@@ -306,13 +287,74 @@ class LabelLstm(Stage):
             hysteresis=p.hysteresis,
             weight_cap=p.weight_cap,
         )
-        if whole:
-            labels, conf = lab_u, conf_u
-        else:
-            labels = np.full(n, -1, dtype=np.int64)
-            conf = np.zeros(n, dtype=np.float32)
-            labels[uidx] = lab_u
-            conf[uidx] = conf_u
+        labels, conf = u.scatter(lab_u, -1, np.int64), u.scatter(conf_u, 0.0, np.float32)
+        labels, conf, not_marker = self._checked(frame, u, labels, conf, mlp)
+        if ops:  # after the checks and the fill, which know nothing of the operator
+            labels, conf = ops.enforce(u.keys, labels, conf, None if u.whole else u.idx)
+            not_marker &= labels < 0
+        new_lab = labels if u.whole else labels[u.idx]
+        revisions = self._revisions(frame.number, u.keys, current, new_lab)
+        self._label[rows] = new_lab
+        self._last_seen[rows] = self._count
+        self._forget()
+        if self._feedback is not None:
+            self._feedback.update(frame.track_ids, labels)
+        return self._labelled(frame, labels, conf, not_marker, revisions)
+
+    # -- the step's phases ------------------------------------------------------------------
+    def _usable(self, frame: Frame) -> _Usable:
+        """The usable points (flags 0) with their keys (track id, else -(trajectory id + 2))."""
+        uidx = (frame.flags == 0).nonzero()[0]
+        # every point usable (the common frame): the usable subset is the frame itself, so
+        # the gathers into it and the scatters back are skipped
+        if len(uidx) == len(frame.positions):
+            tid, upos, ids = frame.track_ids, frame.positions, frame.ids
+            return _Usable(uidx, True, np.where(tid >= 0, tid, -(ids + 2)), upos, len(uidx))
+        tid, upos = frame.track_ids[uidx], frame.positions[uidx]
+        keys = np.where(tid >= 0, tid, -(frame.ids[uidx] + 2))
+        return _Usable(uidx, False, keys, upos, len(frame.positions))
+
+    def _evidence_of(self, t: np.ndarray | None, u: _Usable) -> tuple[np.ndarray, np.ndarray]:
+        """(mean log-probabilities, weights) per usable point: the LSTM stepped on the
+        training-rate grid (every other frame at 200 Hz: the network's dynamics and the
+        velocity features are those of 100 Hz; the grid starts at the first aligned frame, so
+        that frame is labelled at any rate), else the evidence so far."""
+        ckpt = self._ckpt
+        assert ckpt is not None
+        stride = self._stride()
+        if t is not None and self._phase is None:
+            self._phase = self._count
+        if t is None or (self._count - self._phase) % stride != 0:
+            return self._evidence.mean_logp(u.keys)
+        self._steps += 1
+        pos = triangle_frame.apply(t, u.positions)
+        # kinematics in the world frame: relative speed magnitudes do not depend on the
+        # frame, and this way the body frame's jitter does not enter them
+        vel, acc = self._kin.update(u.keys, u.positions, self._steps, stride / self.context.rate)
+        cfg = ckpt.cfg
+        feats = frame_features(pos, vel, acc, cfg.k, ckpt.normaliser, cfg.five_input)
+        return self._evidence.add_mean(u.keys, self._lstm.step(u.keys, feats))
+
+    def _rows_for(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each key's row of the per-track state (grown as needed; a row changes hands only
+        when a new key gets it) and the label the track was published with (-1 none)."""
+        rows, new = self._slots.rows(keys)
+        if self._slots.capacity > len(self._label):
+            grow = self._slots.capacity - len(self._label)
+            self._label = np.concatenate([self._label, np.full(grow, -1, np.int64)])
+            self._last_seen = np.concatenate([self._last_seen, np.zeros(grow, np.int64)])
+            self._row_key = np.concatenate([self._row_key, np.zeros(grow, np.int64)])
+        if new.any():
+            self._label[rows[new]] = -1
+            self._row_key[rows[new]] = keys[new]
+        return rows, self._label.take(rows)
+
+    def _checked(
+        self, frame: Frame, u: _Usable, labels: np.ndarray, conf: np.ndarray, mlp: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rigid-segment checks, the not-a-marker flags and the Procrustes fill:
+        (labels, confidences, not_marker) per point of the frame."""
+        p: LabelLstmParams = self.params  # type: ignore[assignment]
         if p.rigid_check:
             labels = rigid_check(
                 frame.positions,
@@ -328,17 +370,13 @@ class LabelLstm(Stage):
             )
             conf[labels < 0] = 0.0
         nm_u = np.exp(mlp[:, -1]) > p.not_marker_prob
-        nm_u &= (labels if whole else labels[uidx]) < 0
-        if whole:
-            not_marker = nm_u
-        else:
-            not_marker = np.zeros(n, dtype=bool)
-            not_marker[uidx] = nm_u
+        nm_u &= (labels if u.whole else labels[u.idx]) < 0
+        not_marker = u.scatter(nm_u, False, bool)
         if p.procrustes:
             labels, filled = procrustes_fill(
                 frame.positions,
                 labels,
-                usable,
+                frame.flags == 0,
                 self._fill_groups,
                 self._reference,
                 self._mean,
@@ -348,39 +386,45 @@ class LabelLstm(Stage):
                 floor_mm=p.rigid_floor_mm,
                 table=self._table,
             )
-            for i, m in filled:
+            for i, _m in filled:
                 conf[i] = 0.5
                 not_marker[i] = False
-        if ops:  # after the checks and the fill, which know nothing of the operator
-            labels, conf = ops.enforce(keys, labels, conf, None if whole else uidx)
-            not_marker &= labels < 0
-        # revisions: a present track whose label changes from one label to another / to none
-        revisions = []
-        new_lab = labels if whole else labels[uidx]
-        changed = ((current >= 0) & (new_lab != current)).nonzero()[0]
-        if len(changed):
-            names = self.context.markerset.labels
-            for j in changed.tolist():
-                old, nl = int(current[j]), int(new_lab[j])
-                if ops and ops.explains(int(keys[j]), old, nl):
-                    continue  # the operator's correction, already published as such
-                revisions.append(
-                    Revision(
-                        track_id=int(keys[j]),
-                        from_frame=frame.number,
-                        old_label=names[old],
-                        new_label=names[nl] if nl >= 0 else None,
-                        reason="label_lstm: evidence" if nl >= 0 else "label_lstm: label dropped",
-                    )
+        return labels, conf, not_marker
+
+    def _revisions(
+        self, number: int, keys: np.ndarray, current: np.ndarray, new_lab: np.ndarray
+    ) -> list[Revision]:
+        """A present track whose label changes from one label to another, or to none (the
+        operator's corrections left out: they were published as such)."""
+        ops = self._operator
+        names = self.context.markerset.labels
+        out = []
+        for j in ((current >= 0) & (new_lab != current)).nonzero()[0].tolist():
+            old, nl = int(current[j]), int(new_lab[j])
+            if ops and ops.explains(int(keys[j]), old, nl):
+                continue
+            out.append(
+                Revision(
+                    track_id=int(keys[j]),
+                    from_frame=number,
+                    old_label=names[old],
+                    new_label=names[nl] if nl >= 0 else None,
+                    reason="label_lstm: evidence" if nl >= 0 else "label_lstm: label dropped",
                 )
-        self._label[rows] = new_lab
-        self._last_seen[rows] = self._count
-        self._forget()
+            )
+        return out
+
+    @staticmethod
+    def _labelled(
+        frame: Frame,
+        labels: np.ndarray,
+        conf: np.ndarray,
+        not_marker: np.ndarray,
+        revisions: list[Revision],
+    ) -> Frame:
         meta: dict = {}
         if revisions:
             meta["revisions"] = list(frame.meta.get("revisions", [])) + revisions
-        if self._feedback is not None:
-            self._feedback.update(frame.track_ids, labels)
         out = {"labels": labels.astype(np.int16), "confidences": conf}
         if not_marker.any():  # else the flags stay the input's (nothing to add)
             flags = frame.flags.copy()
