@@ -11,7 +11,9 @@ there is none.
 A trial as users have them (`from_trial`):
 - a marker it lacks is assumed: a left or right marker whose partner was measured takes the
   partner's offset from its chain parent, mirrored across the body's midplane, in every frame
-  (a left hand at the mirrored right forearm); any other marker takes the marker set's T-pose
+  (a left hand at the mirrored right forearm), unless the marker set says labs place it per
+  side (`along_mm`, the tibia marker: its partner's height says nothing of its own); any other
+  marker (and a per-side one) takes the marker set's T-pose
   offsets from its measured neighbours, scaled to the subject (the median ratio of the measured
   bone lengths to the T-pose's), carried with them frame by frame;
 - a pelvis never whole in one frame is assembled: each side length from the frames where that
@@ -432,18 +434,28 @@ def _assume_missing(
     tb = _tpose_body(ms)
     have = measured.copy()
     have[list(how)] = True
+    # placed per side by labs (along_mm): its partner's place says nothing of its own
+    per_side = [mk.along_mm is not None for mk in ms.markers]
     for m in sorted(
         set(np.flatnonzero(~measured).tolist()) - set(how), key=lambda i: depth.get(i, 99)
     ):
         m = int(m)
         parent = min((b for b in nb[m] if have[b]), key=lambda b: depth.get(b, 99), default=None)
+        # mirrored from a measured place: past a parent guessed per side (an ankle under a
+        # tibia marker never seen hangs from the knee)
+        while parent is not None and per_side[parent] and not measured[parent]:
+            parent = min(
+                (b for b in nb[parent] if have[b] and depth.get(b, 99) < depth.get(parent, 99)),
+                key=lambda b: depth.get(b, 99),
+                default=None,
+            )
         mate = _partner(ms, m)
         pp = (
             None
             if (mate is None or parent is None)
             else (_partner(ms, parent) if ms.markers[parent].side != "centre" else parent)
         )
-        if mate is not None and measured[mate] and pp is not None and have[pp]:
+        if mate is not None and measured[mate] and pp is not None and have[pp] and not per_side[m]:
             off = local[:, mate] - local[:, pp]
             off[:, 1] *= -1.0  # across the midplane (body y)
             local[:, m] = local[:, parent] + off

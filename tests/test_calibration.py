@@ -7,12 +7,15 @@ and the saved YAML, each against the same trial whole: the synthetic front crawl
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from qtm_live.c3dio import Recording, read_c3d
 from qtm_live.calibration import Calibration, SubjectCalibration, from_trial, load_calibration
 from qtm_live.errors import ConfigError, InputFileError
+from qtm_live.geometry.calibration import synthetic_calibration
 from qtm_live.geometry.reference import Reference
 from qtm_live.geometry.tolerances import ToleranceParams, Tolerances
 from qtm_live.labeller.calibrate import finetune_trials, subject_statistics
@@ -24,6 +27,7 @@ from tests.conftest import TEST_DATA
 from tests.stages.test_labeller_stage import tiny_checkpoint
 
 MS = load_markerset()
+PIG21 = Path(__file__).resolve().parent.parent / "configs" / "markersets" / "pig21.yaml"
 IX = MS.index
 PELVIS = ("SPINE", "LWAIST", "RWAIST")
 
@@ -116,12 +120,34 @@ def test_a_partial_trial_feeds_every_stage(trial):
     stats = subject_statistics(cal.subject, tiny_checkpoint(), MS)
     mean = np.asarray(stats["mean"])
     assert np.isnan(mean[IX["STOM"], IX["CHST"]]) and np.isfinite(mean[IX["LSHO"], IX["CHST"]])
+    # the geometry checks a guessed place as it does without a calibration: the synthetic
+    # swimmer's length and spread at the subject's size (a spread of 0 would never take it)
     geo = Reference.from_calibration(MS, cal)
-    t = MS.tpose_array
-    assert geo.distance(IX["STOM"], IX["CHST"])[0] == pytest.approx(
-        np.linalg.norm(t[IX["STOM"]] - t[IX["CHST"]]) * geo._tpose_scale(), rel=1e-6
+    rom = Reference.from_calibration(
+        MS, synthetic_calibration(MS, MS.reference_height_mm * cal.subject.scale)
     )
+    s, c, sho = IX["STOM"], IX["CHST"], IX["LSHO"]
+    assert geo.distance(s, c) == pytest.approx(rom.distance(s, c)) and geo.distance(s, c)[1] > 0
+    assert geo.plane(s) == pytest.approx(rom.plane(s))
+    assert geo.distance(sho, c)[0] == pytest.approx(d(cal, "LSHO", "CHST"))  # measured: its own
     assert finetune_trials(cal, 25)[1] == "the trial"
+
+
+def test_a_marker_placed_per_side_is_not_mirrored(trial, whole):
+    # pig21 declares the tibia marker's height per side (along_mm): the left one's place says
+    # nothing of the right one's, so a missing RCALF is the marker set's (guessed), and the
+    # ankle under it is mirrored from the knee, not from the guessed tibia marker.
+    pig = load_markerset(PIG21)
+    cal = from_trial(without(trial, ["RCALF", "RANKLE"]), pig)
+    sc = cal.subject
+    assert sc.markers[IX["RCALF"]].placed == "markerset" and sc.guessed[IX["RCALF"]]
+    assert sc.markers[IX["RANKLE"]].mirror_of == "LANKLE"
+    # the synthetic body is symmetric: the knee-to-ankle length is the left one's
+    assert d(cal, "RKNEE", "RANKLE") == pytest.approx(d(whole, "LKNEE", "LANKLE"), abs=5.0)
+    # without along_mm (swimmer21) the tibia marker is mirrored as before
+    assert from_trial(without(trial, ["RCALF"]), MS).subject.markers[IX["RCALF"]].placed == (
+        "mirrored"
+    )
 
 
 def test_a_trial_without_a_pelvis_marker_places_it_from_the_marker_set(trial, whole):

@@ -6,8 +6,11 @@ derives the per-constraint tolerances. The T-pose has no variation (std 0): the 
 tolerances are then used. A static trial's spread is noise: its lengths are used with the
 spread of the synthetic swimmer's range of motion at the subject's size (`variation`, the
 reference used without a calibration), and no tolerance below the thesis's (`thesis_floor`).
-A marker the trial lacked keeps its mirrored partner's lengths, or, placed from the T-pose,
-the scaled T-pose's.
+A marker the trial lacked keeps its mirrored partner's lengths; one placed from the T-pose (not
+measured, nor mirrored: a marker labs place per side, say) takes the lengths and spread the
+stage uses without a calibration, the synthetic swimmer's at the subject's size (`defaults`):
+the T-pose's place is a guess whose spread is unknown, and checked with no spread it would
+never be labelled (the tibia marker of a self-calibration that never saw it).
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ class Reference:
     subject: SubjectCalibration | None = None
     # whose spread stands in where the subject's was not measured (a static trial)
     variation: Reference | None = None
+    # whose statistics stand in for the markers the calibration placed from the T-pose
+    defaults: Reference | None = None
 
     @classmethod
     def from_markerset(cls, ms: MarkerSet) -> Reference:
@@ -51,18 +56,25 @@ class Reference:
         sc = cal.subject
         sc.check_markerset(ms)
         poses = cal.trial.positions if cal.trial is not None else sc.body_positions[None]
-        variation = None
-        if sc.static:
+        variation = defaults = None
+        if sc.static or sc.guessed.any():
             from qtm_live.geometry.calibration import synthetic_calibration
 
             rom = synthetic_calibration(ms, ms.reference_height_mm * sc.scale)
-            variation = cls.from_calibration(ms, rom, "synthetic swimmer")
+            defaults = cls.from_calibration(ms, rom, "synthetic swimmer")
+            variation = defaults if sc.static else None
         src = f"calibration:{name or sc.source}" + (
             " (static: spread of the synthetic swimmer)" if sc.static else ""
         )
-        return cls(ms, np.asarray(poses, dtype=np.float64), src, 1.0, sc, variation)
+        return cls(ms, np.asarray(poses, dtype=np.float64), src, 1.0, sc, variation, defaults)
 
     # -- statistics -----------------------------------------------------------------------
+    def _stand_in(self, *markers: int) -> Reference | None:
+        """The defaults' reference when one of `markers` was placed from the T-pose."""
+        if self.defaults is None or self.subject is None:
+            return None
+        return self.defaults if any(self.subject.guessed[m] for m in markers) else None
+
     def _seen(self, m: int) -> bool:
         if self.subject is not None and self.subject.guessed[m]:
             return False  # placed from the T-pose: the scaled T-pose's lengths, no spread
@@ -75,7 +87,11 @@ class Reference:
 
     def distance(self, a: int, b: int) -> tuple[float, float]:
         """Mean and std (mm) of the distance between markers a and b over the reference; a
-        marker the calibration never saw falls back to the T-pose scaled to the subject."""
+        marker the calibration placed from the T-pose takes the defaults' (`defaults`), one
+        never seen otherwise the T-pose scaled to the subject."""
+        if (d := self._stand_in(a, b)) is not None:
+            mean, sd = d.distance(a, b)
+            return mean * self.scale, sd * self.scale
         if not (self._seen(a) and self._seen(b)):
             t = self.markerset.tpose_array
             return float(np.linalg.norm(t[a] - t[b]) * self._tpose_scale() * self.scale), 0.0
@@ -90,6 +106,8 @@ class Reference:
 
     def angle(self, vertex: int, p: int, q: int) -> tuple[float, float]:
         """Mean and std (deg) of the angle at `vertex` in triangle (vertex, p, q)."""
+        if (d := self._stand_in(vertex, p, q)) is not None:
+            return d.angle(vertex, p, q)
         if not all(self._seen(m) for m in (vertex, p, q)):
             t = self.markerset.tpose_array
             return float(angle_at(t[vertex], t[p], t[q])), 0.0
@@ -110,6 +128,9 @@ class Reference:
         """Signed distance (mm) of marker m from the pelvis plane (normal cross(LWAIST - SPINE,
         RWAIST - SPINE)) over the reference's poses: mean, std (the variation's where it stands
         in) and the number of poses showing it (0: mean and std are 0)."""
+        if (d := self._stand_in(m)) is not None:
+            mean, std, n = d.plane(m)
+            return mean * self.scale, std * self.scale, n
         ix = self.markerset.index
         p = self.positions
         if self.subject is not None and p.shape[0] == 1 and not self.subject.guessed[m]:
