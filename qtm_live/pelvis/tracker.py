@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -120,6 +121,20 @@ class TrackerConfig:
     # calibration the pelvis width says the body's size only to within the subjects' spread
     # (a narrow pelvis on a tall body), so the template is fitted at each and the best kept.
     template_size_ratios: tuple[float, ...]
+
+
+class _Start(NamedTuple):
+    """A candidate to start an identity from: its rank (lower is better), frame indices
+    (spine, waist 1, waist 2), side evidence, pelvis size, body ratio, template score at the
+    triangle's size, and its triangle."""
+
+    rank: float
+    idx: list[int]
+    delta: float
+    size: float
+    ratio: float
+    score: float
+    tri: Triangle
 
 
 class _AxisVerdict:
@@ -446,10 +461,14 @@ class PelvisTracker:
             return points
         for k in self.keys.tolist():
             self.banned[int(k)] = self.t + self.cfg.forget_frames
+        self._give_up_identity()
+        return [-1, -1, -1]
+
+    def _give_up_identity(self) -> None:
+        """No identity: its keys forgotten (a search starts anew)."""
         self.has_identity = False
         self.keys[:] = -1
         self.probation[:] = 0
-        return [-1, -1, -1]
 
     def _rigid_history(self, key: int, pelvis_keys: list[int]) -> bool:
         """A point about to be taken as a returning pelvis marker: if it was already seen in the
@@ -558,13 +577,14 @@ class PelvisTracker:
     ) -> tuple[bool, float, float, float]:
         """`_fits` of a new candidate at the body size that fits it best among
         `template_size_ratios`: (ok, side evidence, template score, ratio)."""
-        best: tuple[bool, float, float, float] | None = None
+        best, best_key = None, None
         for ratio in self.cfg.template_size_ratios:
             ok, delta, score = self._fits(pos, idx, tri.size, axis_ok, tri.fast, gate_mm, ratio)
-            # Scores compare at the triangle's size: a smaller body's distances are smaller.
-            norm = score / ratio
-            if best is None or (ok, -norm) > (best[0], -best[2] / best[3]):
-                best = (ok, delta, score, ratio)
+            # Passing first, then the lower score at the triangle's size (a smaller body's
+            # distances are smaller).
+            key = (ok, -score / ratio)
+            if best_key is None or key > best_key:
+                best, best_key = (ok, delta, score, ratio), key
         assert best is not None
         return best
 
@@ -601,20 +621,18 @@ class PelvisTracker:
                         return points
             return points
         # Nothing tracked: start an identity from the best candidate that fits a body.
-        found = self._best_start(tris, slot_to_idx, pos)
-        if found is None:
+        best = self._best_start(tris, slot_to_idx, pos)
+        if best is None:
             return points
-        best, tri = found
         started = self._start(best, pos, keys, labels, label_index)
-        together = len(tri.common_rows)
+        together = len(best.tri.common_rows)
         self.verify_at = None
         if together < self.cfg.min_common_frames:
             self.verify_at = self.t + self.cfg.min_common_frames - together
         return started
 
-    def _best_start(self, tris, slot_to_idx, pos) -> tuple[tuple, Triangle] | None:
-        """The candidate to start an identity from, as ((rank, indices, side evidence, (size,
-        body ratio)), its triangle), or None. The template gate holds at first; past it, within the patient gate, a candidate
+    def _best_start(self, tris, slot_to_idx, pos) -> _Start | None:
+        """The candidate to start an identity from, or None. The template gate holds at first; past it, within the patient gate, a candidate
         is taken once `patience_frames` went by, or at once when it is the clear winner: some
         other set of points was tried and fits the body `clear_winner_mm` worse."""
         wide = self.cfg.template_gate_mm + self.cfg.patient_gate_extra_mm
@@ -629,28 +647,28 @@ class PelvisTracker:
             if not ok:
                 continue  # no body around it, or the apex is more likely STOM than SPINE
             total = tri.cost + score / (self.cfg.template_cap_mm * self.ref.scale * body)
-            entry = (total, idx, delta, (tri.size, ratio), score / ratio, tri)
+            entry = _Start(total, idx, delta, tri.size, ratio, score / ratio, tri)
             within_gate = score <= self.cfg.template_gate_mm * self.ref.scale * body
-            if within_gate and (best is None or total < best[0]):
+            if within_gate and (best is None or total < best.rank):
                 best = entry
             # Past the gate only with the full rigidity history: an unusual body is taken
             # late, never on a few frames (its triangle may be any rigid-looking trio).
             full = len(tri.common_rows) >= self.cfg.min_common_frames
-            if full and (best_wide is None or total < best_wide[0]):
+            if full and (best_wide is None or total < best_wide.rank):
                 best_wide = entry
         if best is not None:
-            return best[:4], best[5]
+            return best
         if best_wide is None or not self.cfg.patient_gate_extra_mm:
             return None
         waited = self.t - self.identity_lost_t
         if self.cfg.patience_frames and waited > self.cfg.patience_frames:
-            return best_wide[:4], best_wide[5]
+            return best_wide
         if self.cfg.clear_winner_mm > 0:
-            mine = frozenset(best_wide[1])
+            mine = frozenset(best_wide.idx)
             runner_up = min((s for s, pts in scores if pts != mine), default=np.inf)
-            margin = self.cfg.clear_winner_mm * self.ref.scale * best_wide[3][0]
-            if runner_up - best_wide[4] >= margin:
-                return best_wide[:4], best_wide[5]
+            margin = self.cfg.clear_winner_mm * self.ref.scale * best_wide.size
+            if runner_up - best_wide.score >= margin:
+                return best_wide
         return None
 
     def _challenge(self, slots, pos, keys, points, labels, label_index) -> list[int]:
@@ -681,18 +699,17 @@ class PelvisTracker:
                 score < self.cfg.challenge_ratio * now
                 and now - score > self.cfg.challenge_gain_mm * self.ref.scale
             )
-            if ok and better and (best is None or score < best[0]):
-                best = (score, idx, delta, (tri.size, ratio))
+            if ok and better and (best is None or score < best.rank):
+                best = _Start(score, idx, delta, tri.size, ratio, score, tri)
         if best is None:
             return points
         self.last_full = None  # the old triangle's positions say nothing of the new one's sides
         self.challenges += 1
         return self._start(best, pos, keys, labels, label_index)
 
-    def _start(self, best, pos, keys, labels, label_index) -> list[int]:
-        """A new identity from `best` = (rank, frame indices, side evidence, (pelvis size,
-        body ratio))."""
-        _, idx, delta, (self.size, self.body_ratio) = best
+    def _start(self, best: _Start, pos, keys, labels, label_index) -> list[int]:
+        """A new identity from `best`."""
+        idx, delta, self.size, self.body_ratio = best.idx, best.delta, best.size, best.ratio
         s_, w1, w2 = pos[idx[0]], pos[idx[1]], pos[idx[2]]
         value = delta / self.cfg.template_scale_mm
         source = "template"
@@ -754,9 +771,7 @@ class PelvisTracker:
         if score > self.cfg.template_gate_mm * self.ref.scale * self.size * self.body_ratio * 1.25:
             self.bad_template += 1
             if self.bad_template * self.cfg.side_every > self.cfg.coast_frames:
-                self.has_identity = False
-                self.keys[:] = -1
-                self.probation[:] = 0
+                self._give_up_identity()
                 return
         else:
             self.bad_template = 0
